@@ -1,0 +1,261 @@
+"""Bow-shaped paths, the modified trapezoidal motion law, and moving-item interception.
+
+Every function here is pure ``jax.numpy``, elementwise over its array arguments,
+so it can be ``vmap``ped or broadcast freely. Units: mm, s.
+
+Paper references (Zhang et al. 2018) and the fixes of MODEL.md:
+
+* eqs. 2-3, Fig. 8: bow path length ``S(d) = d + 2h - (4 - pi) R`` with the corner
+  radius shrunk to ``R_eff = min(R, d/2)`` for short moves.
+* eq. 17: modified trapezoidal acceleration (sine rise T/8, constant T/4, cosine
+  through zero T/4, constant -a_max T/4, return T/8); eq. 17's ``4 pi / 8`` is
+  ``4 pi / T``. Integrating it over the acceleration half gives
+  ``v(T/2) = k a_max T/2`` with ``k = 1/pi + 1/2``.
+* eqs. 19-20 (garbled in print), re-derived: the acceleration phase to ``v_max`` lasts
+  ``T_a = v_max / (k a_max)`` and covers ``v_max T_a / 2``; a path of length ``S``
+  takes ``S / v_max + T_a`` if ``S >= v_max T_a`` and ``2 sqrt(S / (k a_max))``
+  otherwise (``v_max`` not reached, same peak acceleration).
+* eq. 9: the robot leaves ``P`` at ``t0`` and meets the item where it will be:
+  ``tau = T_move(S(|A(t0 + tau) - P|))``, solved by Newton's method.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+MT_K = 1.0 / math.pi + 0.5  # v(T/2) = MT_K * a_max * T/2
+_FOUR_MINUS_PI = 4.0 - math.pi
+
+
+# ---------------------------------------------------------------------------------
+# geometry of the bow (eqs. 2-3)
+# ---------------------------------------------------------------------------------
+def effective_corner_radius(d, h_mm, corner_radius_mm):
+    """R_eff = min(R, d/2, h): the blend must fit the horizontal run and the climb."""
+    return jnp.minimum(jnp.minimum(corner_radius_mm, 0.5 * d), h_mm)
+
+
+def bow_path_length(d, h_mm, corner_radius_mm):
+    """Length of the bow path (up h, across d, down h, corners blended), eqs. 2-3.
+
+    Args:
+        d: horizontal distance between start and end point, mm (>= 0).
+        h_mm: bow height h.
+        corner_radius_mm: nominal corner radius R (0 <= R <= h).
+    Returns:
+        S = d + 2h - (4 - pi) R_eff, mm.
+    """
+    r = effective_corner_radius(d, h_mm, corner_radius_mm)
+    return d + 2.0 * h_mm - _FOUR_MINUS_PI * r
+
+
+def bow_path_length_slope(d, h_mm, corner_radius_mm):
+    """dS/dd: 1 where the full radius fits, 1 - (4 - pi)/2 where R_eff = d/2."""
+    return jnp.where(0.5 * d < jnp.minimum(corner_radius_mm, h_mm), 1.0 - 0.5 * _FOUR_MINUS_PI, 1.0)
+
+
+def bow_point(s, start_xy, end_xy, z0_mm, h_mm, corner_radius_mm):
+    """Point at arc length ``s`` along the bow from ``start_xy`` to ``end_xy``.
+
+    The path lies in the vertical plane through both points: straight up ``h - R``,
+    quarter arc of radius ``R``, straight across ``d - 2R``, quarter arc, straight
+    down ``h - R`` (with ``R = R_eff``). The working plane is at ``z0_mm``.
+
+    Args:
+        s: (...,) arc length, mm, clipped to [0, S].
+        start_xy, end_xy: (2,) points in the working plane.
+    Returns:
+        (..., 3) x, y, z in mm.
+    """
+    start_xy = jnp.asarray(start_xy)
+    end_xy = jnp.asarray(end_xy)
+    delta = end_xy - start_xy
+    d = jnp.sqrt(jnp.sum(delta**2))
+    safe_d = jnp.where(d > 0, d, 1.0)
+    u = jnp.where(d > 0, delta / safe_d, jnp.array([1.0, 0.0], dtype=delta.dtype))
+    r = effective_corner_radius(d, h_mm, corner_radius_mm)
+    s = jnp.clip(s, 0.0, bow_path_length(d, h_mm, corner_radius_mm))
+    l_up = h_mm - r
+    l_arc = 0.5 * math.pi * r
+    l_across = d - 2.0 * r
+    b1, b2 = l_up, l_up + l_arc
+    b3, b4 = b2 + l_across, b2 + l_across + l_arc
+    safe_r = jnp.where(r > 0, r, 1.0)
+    phi1 = jnp.clip((s - b1) / safe_r, 0.0, 0.5 * math.pi)
+    phi2 = jnp.clip((s - b3) / safe_r, 0.0, 0.5 * math.pi)
+    top = z0_mm + h_mm
+    # horizontal offset along u and height, per segment
+    off = jnp.select(
+        [s <= b1, s <= b2, s <= b3, s <= b4],
+        [jnp.zeros_like(s), r * (1.0 - jnp.cos(phi1)), r + (s - b2), d - r + r * jnp.sin(phi2)],
+        d,
+    )
+    z = jnp.select(
+        [s <= b1, s <= b2, s <= b3, s <= b4],
+        [z0_mm + s, top - r + r * jnp.sin(phi1), jnp.full_like(s, top), top - r + r * jnp.cos(phi2)],
+        top - (s - b4),
+    )
+    xy = start_xy + off[..., None] * u
+    return jnp.concatenate([xy, z[..., None]], axis=-1)
+
+
+# ---------------------------------------------------------------------------------
+# modified trapezoidal motion law (eqs. 17-20, fixed)
+# ---------------------------------------------------------------------------------
+def accel_phase_time(v_max_mm_s, a_max_mm_s2):
+    """T_a = v_max / (k a_max): time to reach v_max (half of eq. 19's T)."""
+    return v_max_mm_s / (MT_K * a_max_mm_s2)
+
+
+def modified_trapezoid_duration(path_mm, v_max_mm_s, a_max_mm_s2):
+    """Duration of a move of length ``path_mm`` (eq. 20, re-derived).
+
+    ``S / v_max + T_a`` if the cruise speed is reached (``S >= v_max T_a``), else
+    ``2 sqrt(S / (k a_max))``.
+    """
+    t_a = accel_phase_time(v_max_mm_s, a_max_mm_s2)
+    long_move = path_mm >= v_max_mm_s * t_a
+    short = 2.0 * jnp.sqrt(jnp.maximum(path_mm, 0.0) / (MT_K * a_max_mm_s2))
+    return jnp.where(long_move, path_mm / v_max_mm_s + t_a, short)
+
+
+def modified_trapezoid_duration_slope(path_mm, v_max_mm_s, a_max_mm_s2):
+    """dT/dS (continuous: 1 / v_max at the switch point)."""
+    t_a = accel_phase_time(v_max_mm_s, a_max_mm_s2)
+    long_move = path_mm >= v_max_mm_s * t_a
+    safe = jnp.maximum(path_mm, 1e-12)
+    return jnp.where(long_move, 1.0 / v_max_mm_s, 1.0 / jnp.sqrt(MT_K * a_max_mm_s2 * safe))
+
+
+def _accel_half(u, t_a, a_max):
+    """s, v, a, jerk of the acceleration half (duration t_a, peak accel a_max)."""
+    w = 2.0 * math.pi / t_a  # the 4 pi / T of eq. 17 with T = 2 t_a
+    q1, q3 = 0.25 * t_a, 0.75 * t_a
+    u1 = u
+    u2 = u - q1
+    u3 = u - q3
+    s1 = (a_max / w) * (q1 - 1.0 / w)
+    s2 = s1 + (a_max / w) * (0.5 * t_a) + a_max * t_a**2 / 8.0
+    v2 = a_max / w + a_max * 0.5 * t_a
+    seg1, seg2 = u <= q1, u <= q3
+    s = jnp.where(
+        seg1,
+        (a_max / w) * (u1 - jnp.sin(w * u1) / w),
+        jnp.where(
+            seg2,
+            s1 + (a_max / w) * u2 + 0.5 * a_max * u2**2,
+            s2 + v2 * u3 + (a_max / w**2) * (1.0 - jnp.cos(w * u3)),
+        ),
+    )
+    v = jnp.where(
+        seg1,
+        (a_max / w) * (1.0 - jnp.cos(w * u1)),
+        jnp.where(seg2, a_max / w + a_max * u2, v2 + (a_max / w) * jnp.sin(w * u3)),
+    )
+    a = jnp.where(seg1, a_max * jnp.sin(w * u1), jnp.where(seg2, a_max, a_max * jnp.cos(w * u3)))
+    j = jnp.where(
+        seg1, a_max * w * jnp.cos(w * u1), jnp.where(seg2, 0.0, -a_max * w * jnp.sin(w * u3))
+    )
+    return s, v, a, j
+
+
+def modified_trapezoid_profile(t, path_mm, v_max_mm_s, a_max_mm_s2):
+    """Position, speed, acceleration and jerk along a move of length ``path_mm``.
+
+    Args:
+        t: (...,) time since the move's start, s (clipped to [0, duration]).
+        path_mm: path length S of the move.
+    Returns:
+        (s, v, a, jerk) in mm, mm/s, mm/s^2, mm/s^3, each shaped like ``t``.
+    """
+    t_a_full = accel_phase_time(v_max_mm_s, a_max_mm_s2)
+    reaches = path_mm >= v_max_mm_s * t_a_full
+    t_a = jnp.where(reaches, t_a_full, jnp.sqrt(jnp.maximum(path_mm, 1e-30) / (MT_K * a_max_mm_s2)))
+    v_peak = MT_K * a_max_mm_s2 * t_a
+    duration = modified_trapezoid_duration(path_mm, v_max_mm_s, a_max_mm_s2)
+    t_cruise = duration - 2.0 * t_a
+    t = jnp.clip(t, 0.0, duration)
+    sa, va, aa, ja = _accel_half(jnp.minimum(t, t_a), t_a, a_max_mm_s2)
+    back = jnp.clip(duration - t, 0.0, t_a)
+    sd, vd, ad, jd = _accel_half(back, t_a, a_max_mm_s2)
+    in_acc = t <= t_a
+    in_cruise = t <= t_a + t_cruise
+    s = jnp.where(
+        in_acc, sa, jnp.where(in_cruise, 0.5 * v_peak * t_a + v_peak * (t - t_a), path_mm - sd)
+    )
+    v = jnp.where(in_acc, va, jnp.where(in_cruise, v_peak, vd))
+    a = jnp.where(in_acc, aa, jnp.where(in_cruise, 0.0, -ad))
+    j = jnp.where(in_acc, ja, jnp.where(in_cruise, 0.0, jd))
+    return s, v, a, j
+
+
+# ---------------------------------------------------------------------------------
+# moves and interception (eq. 9)
+# ---------------------------------------------------------------------------------
+def move_duration(d, params):
+    """Duration of a bow move across horizontal distance ``d`` (mm), with ``params``'
+    h, R, v_max and a_max (a :class:`deltasort_jax.scene.Params`)."""
+    s = bow_path_length(d, params.h_mm, params.corner_radius_mm)
+    return modified_trapezoid_duration(s, params.v_max_mm_s, params.a_max_mm_s2)
+
+
+def _distance(ax, ay, px, py):
+    return jnp.sqrt((ax - px) ** 2 + (ay - py) ** 2)
+
+
+def intercept_time(from_xy, item_xy, params, iterations: int = 4):
+    """Solve eq. 9: the move time ``tau`` to meet an item moving at -belt_speed in x.
+
+    Args:
+        from_xy: (2,) where the robot leaves from, at the decision time.
+        item_xy: (2,) the item's position at the decision time.
+        params: :class:`Params` (belt speed, h, R, v_max, a_max).
+        iterations: Newton steps after the start ``tau_0 = T(|A - P|)``. Validation
+            keeps the fixed-point map a contraction with factor <= 1/2; at belt
+            speeds of a few mm/s the factor is ~1e-3 and 2 steps reach 1e-12 s.
+    Returns:
+        tau in s; the pick point is ``item_xy - (belt_speed * tau, 0)``.
+    """
+    px, py = from_xy[0], from_xy[1]
+    ax, ay = item_xy[0], item_xy[1]
+    v = params.belt_speed_mm_s
+
+    def g_and_slope(tau):
+        x = ax - v * tau
+        d = _distance(x, ay, px, py)
+        s = bow_path_length(d, params.h_mm, params.corner_radius_mm)
+        g = modified_trapezoid_duration(s, params.v_max_mm_s, params.a_max_mm_s2)
+        dd_dtau = jnp.where(d > 0, -v * (x - px) / jnp.where(d > 0, d, 1.0), 0.0)
+        dg = (
+            modified_trapezoid_duration_slope(s, params.v_max_mm_s, params.a_max_mm_s2)
+            * bow_path_length_slope(d, params.h_mm, params.corner_radius_mm)
+            * dd_dtau
+        )
+        return g, dg
+
+    tau, _ = g_and_slope(jnp.zeros_like(ax))
+    for _ in range(iterations):
+        g, dg = g_and_slope(tau)
+        tau = tau - (g - tau) / (dg - 1.0)
+    return tau
+
+
+def reachable(from_xy, item_x, item_y, params):
+    """Whether each item can still be met inside the workspace (pick x > x_min).
+
+    With ``h(tau) = T(S(d(tau))) - tau`` strictly decreasing (contraction), the
+    intercept happens before the item reaches ``x_min`` iff the move to the point
+    where the item crosses ``x_min`` is shorter than the time the item needs to get
+    there: ``T(S(|(x_min, y) - P|)) * v < x - x_min``. No iteration is needed.
+
+    Args:
+        from_xy: (2,) robot position at the decision time.
+        item_x, item_y: (N,) item positions at the decision time.
+    Returns:
+        (N,) bool.
+    """
+    d_star = _distance(params.x_min_mm, item_y, from_xy[0], from_xy[1])
+    t_star = move_duration(d_star, params)
+    return (item_x - params.x_min_mm) > params.belt_speed_mm_s * t_star

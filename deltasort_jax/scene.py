@@ -1,0 +1,429 @@
+"""The work scene: Table 1 of the paper plus every open parameter of the model.
+
+Two objects come out of a scene:
+
+* :class:`Scene` -- a frozen dataclass of plain Python numbers, loaded from TOML,
+  validated eagerly (errors name the parameter and its allowed range), printed as
+  JSON by ``deltasort scene --json`` (keys of INTERFACES.md section 1).
+* :class:`Params` -- a ``NamedTuple`` of arrays that the jitted simulator takes as a
+  *traced* argument. Everything a sweep varies (belt speed, lambda, a_max, dwells,
+  even the slot coordinates) lives here, so sweeping it never recompiles. Shapes
+  (items per beat, number of beats, policy, mode) are static and live elsewhere.
+
+Open parameters of the paper (see README, "Model choices") each have a named field
+with its unit in the name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import tomllib
+
+ORDERS = ("bottom_to_top", "top_to_bottom")
+BOX_FILLS = ("raster", "serpentine")
+F_UNITS = {"mm": 1.0, "m": 1000.0}
+
+# k of the modified trapezoid: v(T/2) = k * a_max * T/2 (integral of eq. 17).
+MT_K = 1.0 / math.pi + 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """All numbers of one work scene. Units are in the field names.
+
+    The defaults are the calibrated ``paper`` preset (see ``experiments/calibrate.py``).
+    """
+
+    name: str = "paper"
+    # --- Table 1 -----------------------------------------------------------------
+    x_min_mm: float = -400.0
+    x_max_mm: float = 400.0
+    y_min_mm: float = -400.0
+    y_max_mm: float = 400.0
+    belt_width_mm: float = 350.0
+    h_mm: float = 150.0
+    v_max_mm_s: float = 5000.0
+    items_per_beat: int = 60
+    active_arm_mm: float = 325.0
+    slave_arm_mm: float = 800.0
+    base_radius_mm: float = 150.0
+    plate_radius_mm: float = 51.0
+    # --- open parameters (MODEL.md) ------------------------------------------------
+    # a_max is calibrated so that FS1's mean beat time at 7 mm/s is 28.0 s.
+    a_max_mm_s2: float = 101655.9
+    corner_radius_mm: float = 50.0
+    pick_dwell_s: float = 0.025
+    place_dwell_s: float = 0.025
+    start_xy_mm: tuple[float, float] = (0.0, 0.0)
+    # belt: physically y in [belt_y_min - margin, belt_y_max + margin]; items lie in
+    # [belt_y_min_mm, belt_y_max_mm] (the "item band", margins already removed).
+    belt_y_min_mm: float = -375.0
+    belt_y_max_mm: float = -75.0
+    item_density_per_m: float = 300.0
+    # box: a rows x cols grid centred at box_center_xy_mm; rows run along x.
+    box_center_xy_mm: tuple[float, float] = (0.0, 200.0)
+    box_rows: int = 6
+    box_cols: int = 10
+    box_pitch_x_mm: float = 40.0
+    box_pitch_y_mm: float = 40.0
+    box_fill: str = "raster"
+    # explicit slot lists override the box grid: order name -> ((x, y), ...)
+    slots_override_mm: tuple = ()
+    # cost function, eqs. 11-12
+    lambda_: float = 100.0
+    f_unit: str = "m"
+    f_offset: float = 0.2
+    # default belt speed of the CLI
+    belt_speed_mm_s: float = 7.0
+    # Delta robot kinematics (issue 4): working plane height and joint limits
+    work_z_mm: float = -850.0
+    max_joint_speed_rad_s: float = 30.0
+    max_joint_accel_rad_s2: float = 1500.0
+
+    # ----------------------------------------------------------------------------
+    @property
+    def beat_length_mm(self) -> float:
+        """Belt length that one beat occupies: items_per_beat / density."""
+        return self.items_per_beat / (self.item_density_per_m / 1000.0)
+
+    @property
+    def f_unit_mm(self) -> float:
+        return F_UNITS[self.f_unit]
+
+    @property
+    def accel_time_s(self) -> float:
+        """T_a: duration of the acceleration phase to v_max (MODEL.md, eq. 19 fixed)."""
+        return self.v_max_mm_s / (MT_K * self.a_max_mm_s2)
+
+    @property
+    def max_belt_speed_mm_s(self) -> float:
+        """Largest belt speed for which the interception equation (eq. 9) is a
+        contraction with factor <= 1/2 (unique pick time, fast Newton)."""
+        slope = max(1.0 / self.v_max_mm_s, 1.0 / math.sqrt(MT_K * self.a_max_mm_s2 * 2 * self.h_mm))
+        return 0.5 / slope
+
+    def slots(self, order: str) -> np.ndarray:
+        """Slot coordinates (items_per_beat, 2) in mm, in fill order."""
+        check_order(order)
+        override = dict(self.slots_override_mm)
+        if order in override:
+            return np.asarray(override[order], dtype=np.float64).reshape(-1, 2)
+        return box_slots(
+            self.box_center_xy_mm, self.box_rows, self.box_cols,
+            self.box_pitch_x_mm, self.box_pitch_y_mm, self.box_fill, order,
+        )
+
+    def replace(self, **changes: Any) -> Scene:
+        scene = dataclasses.replace(self, **changes)
+        scene.validate()
+        return scene
+
+    # ----------------------------------------------------------------------------
+    def validate(self) -> Scene:
+        """Raise ``ValueError`` naming the first bad parameter and its allowed range."""
+        _finite(self)
+        if not self.x_min_mm < self.x_max_mm:
+            raise ValueError(f"x_min_mm must be < x_max_mm, got {self.x_min_mm} >= {self.x_max_mm}")
+        if not self.y_min_mm < self.y_max_mm:
+            raise ValueError(f"y_min_mm must be < y_max_mm, got {self.y_min_mm} >= {self.y_max_mm}")
+        _positive("h_mm", self.h_mm)
+        _positive("v_max_mm_s", self.v_max_mm_s)
+        _positive("a_max_mm_s2", self.a_max_mm_s2)
+        if not 0.0 <= self.corner_radius_mm <= self.h_mm:
+            raise ValueError(
+                f"corner_radius_mm must be in [0, h_mm={self.h_mm}], got {self.corner_radius_mm}"
+            )
+        for name in ("pick_dwell_s", "place_dwell_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0 s, got {getattr(self, name)}")
+        if not (isinstance(self.items_per_beat, int) and 1 <= self.items_per_beat <= 1000):
+            raise ValueError(f"items_per_beat must be an integer in [1, 1000], got {self.items_per_beat}")
+        _positive("item_density_per_m", self.item_density_per_m)
+        if self.beat_length_mm > self.x_max_mm - self.x_min_mm:
+            raise ValueError(
+                f"beat_length_mm = items_per_beat / density = {self.beat_length_mm} mm must fit "
+                f"in the workspace length {self.x_max_mm - self.x_min_mm} mm"
+            )
+        if not self.y_min_mm <= self.belt_y_min_mm < self.belt_y_max_mm <= self.y_max_mm:
+            raise ValueError(
+                f"belt_y_min_mm < belt_y_max_mm must lie in [y_min_mm, y_max_mm] = "
+                f"[{self.y_min_mm}, {self.y_max_mm}], got [{self.belt_y_min_mm}, {self.belt_y_max_mm}]"
+            )
+        if self.box_fill not in BOX_FILLS:
+            raise ValueError(f"box_fill must be one of {BOX_FILLS}, got {self.box_fill!r}")
+        if self.f_unit not in F_UNITS:
+            raise ValueError(f"f_unit must be one of {tuple(F_UNITS)}, got {self.f_unit!r}")
+        if self.f_offset <= 0:
+            raise ValueError(f"f_offset must be > 0 (in f_unit), got {self.f_offset}")
+        if self.lambda_ < 0:
+            raise ValueError(f"lambda must be >= 0, got {self.lambda_}")
+        check_belt_speed(self.belt_speed_mm_s, self)
+        if not (self.x_min_mm <= self.start_xy_mm[0] <= self.x_max_mm
+                and self.y_min_mm <= self.start_xy_mm[1] <= self.y_max_mm):
+            raise ValueError(f"start_xy_mm must lie inside the workspace, got {list(self.start_xy_mm)}")
+        for key in dict(self.slots_override_mm):
+            check_order(key)
+        for order in ORDERS:
+            if self.box_rows * self.box_cols != self.items_per_beat and order not in dict(
+                self.slots_override_mm
+            ):
+                raise ValueError(
+                    f"box_rows * box_cols = {self.box_rows * self.box_cols} must equal "
+                    f"items_per_beat = {self.items_per_beat} (the number of slots)"
+                )
+            slots = self.slots(order)
+            if slots.shape != (self.items_per_beat, 2):
+                raise ValueError(
+                    f"slots_mm[{order!r}] must hold items_per_beat = {self.items_per_beat} slots, "
+                    f"got {slots.shape[0]}"
+                )
+            outside = ~((slots[:, 0] >= self.x_min_mm) & (slots[:, 0] <= self.x_max_mm)
+                        & (slots[:, 1] >= self.y_min_mm) & (slots[:, 1] <= self.y_max_mm))
+            if outside.any():
+                i = int(np.argmax(outside))
+                raise ValueError(
+                    f"slots_mm[{order!r}][{i}] = {slots[i].tolist()} lies outside the workspace "
+                    f"x in [{self.x_min_mm}, {self.x_max_mm}], y in [{self.y_min_mm}, {self.y_max_mm}]"
+                )
+        return self
+
+    # ----------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scene with the keys of INTERFACES.md section 1."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.name in ("slots_override_mm", "lambda_"):
+                continue
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        out["lambda"] = self.lambda_
+        out["beat_length_mm"] = self.beat_length_mm
+        out["accel_time_s"] = self.accel_time_s
+        out["max_belt_speed_mm_s"] = self.max_belt_speed_mm_s
+        out["slots_mm"] = {o: self.slots(o).tolist() for o in ORDERS}
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+
+_DERIVED_KEYS = {"beat_length_mm", "accel_time_s", "max_belt_speed_mm_s"}
+
+
+def _finite(scene: Scene) -> None:
+    for f in dataclasses.fields(scene):
+        v = getattr(scene, f.name)
+        vals = v if isinstance(v, tuple) and f.name != "slots_override_mm" else (v,)
+        for x in vals:
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ValueError(f"{f.name} must be finite, got {v}")
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value}")
+
+
+def check_order(order: str) -> str:
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
+    return order
+
+
+def check_belt_speed(speed: Any, scene: Scene, name: str = "belt_speed_mm_s") -> None:
+    s = np.asarray(speed, dtype=np.float64)
+    vmax = scene.max_belt_speed_mm_s
+    if not np.all(np.isfinite(s)) or np.any(s < 0) or np.any(s > vmax):
+        bad = s[~(np.isfinite(s) & (s >= 0) & (s <= vmax))].ravel()[0]
+        raise ValueError(f"{name} must be in [0, {vmax:.1f}] mm/s for this scene, got {bad}")
+
+
+def box_slots(center, rows, cols, pitch_x, pitch_y, fill, order) -> np.ndarray:
+    """Slot centres of a rows x cols box, in fill order (Fig. 5).
+
+    Rows run along x (``cols`` slots each) and are stacked along y. ``bottom_to_top``
+    (Fig. 5a) fills the row of smallest y first (the row nearest the belt) and moves
+    to larger y; ``top_to_bottom`` (Fig. 5b) starts at the row of largest y. Within a
+    row slots go in +x ("raster"), or alternate direction row by row ("serpentine").
+    """
+    cx, cy = center
+    xs = cx + (np.arange(cols) - (cols - 1) / 2.0) * pitch_x
+    ys = cy + (np.arange(rows) - (rows - 1) / 2.0) * pitch_y
+    if order == "top_to_bottom":
+        ys = ys[::-1]
+    out = []
+    for r, y in enumerate(ys):
+        row_x = xs[::-1] if (fill == "serpentine" and r % 2 == 1) else xs
+        out.extend((x, y) for x in row_x)
+    return np.asarray(out, dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------------
+# TOML loading and presets
+# ---------------------------------------------------------------------------------
+_PRESET_DIR = Path(__file__).with_name("presets")
+
+
+def preset_names() -> list[str]:
+    return ["paper"] + sorted(p.stem for p in _PRESET_DIR.glob("*.toml") if p.stem != "paper")
+
+
+def from_mapping(data: dict[str, Any], base: Scene | None = None) -> Scene:
+    """Merge a mapping with the keys of ``scene --json`` into ``base`` and validate."""
+    base = base or Scene()
+    fields = {f.name: f for f in dataclasses.fields(Scene)}
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in _DERIVED_KEYS:
+            continue
+        if key == "lambda":
+            key = "lambda_"
+        if key == "slots_mm":
+            if not isinstance(value, dict):
+                raise ValueError("slots_mm must be a table: order name -> list of [x, y]")
+            pairs = []
+            for order, slots in value.items():
+                check_order(order)
+                arr = np.asarray(slots, dtype=np.float64)
+                if arr.ndim != 2 or arr.shape[1] != 2:
+                    raise ValueError(f"slots_mm[{order!r}] must be a list of [x, y] pairs")
+                pairs.append((order, tuple(map(tuple, arr.tolist()))))
+            changes["slots_override_mm"] = tuple(pairs)
+            continue
+        if key not in fields:
+            raise ValueError(f"unknown scene parameter {key!r}")
+        default = getattr(base, key)
+        if isinstance(default, tuple):
+            if not (isinstance(value, (list, tuple)) and len(value) == len(default)):
+                raise ValueError(f"{key} must be a list of {len(default)} numbers, got {value!r}")
+            value = tuple(float(v) for v in value)
+        elif isinstance(default, bool) or isinstance(default, str):
+            if not isinstance(value, type(default)):
+                raise ValueError(f"{key} must be a {type(default).__name__}, got {value!r}")
+        elif isinstance(default, int):
+            if not (isinstance(value, int) and not isinstance(value, bool)):
+                raise ValueError(f"{key} must be an integer, got {value!r}")
+        elif isinstance(default, float):
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ValueError(f"{key} must be a number, got {value!r}")
+            value = float(value)
+        changes[key] = value
+    scene = dataclasses.replace(base, **changes)
+    return scene.validate()
+
+
+def load_scene(path_or_name: str | Path | None = None) -> Scene:
+    """Load a scene: ``None`` or ``"paper"`` -> the default, a preset name, or a TOML
+    file whose keys override the defaults."""
+    if path_or_name is None or str(path_or_name) == "paper":
+        return Scene().validate()
+    p = Path(path_or_name)
+    if not p.exists():
+        preset = _PRESET_DIR / f"{path_or_name}.toml"
+        if preset.exists():
+            p = preset
+        else:
+            raise ValueError(
+                f"scene must be a TOML file or one of the presets {preset_names()}, got {path_or_name!r}"
+            )
+    with open(p, "rb") as fh:
+        try:
+            data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"scene file {p}: invalid TOML: {exc}") from exc
+    base = Scene()
+    if "preset" in data:
+        base = load_scene(data.pop("preset"))
+    return from_mapping(data, base)
+
+
+# ---------------------------------------------------------------------------------
+# Traced parameters
+# ---------------------------------------------------------------------------------
+class Params(NamedTuple):
+    """Traced numbers of one simulation. Scalars have shape (); batch them with vmap.
+
+    Fields:
+        belt_speed_mm_s: ()  conveyor speed; items move in -x.
+        lam: ()              lambda of eq. 11 (mm * f-unit).
+        a_max_mm_s2: ()      motion-law peak acceleration.
+        v_max_mm_s: ()       motion-law cruise speed.
+        h_mm: ()             bow height.
+        corner_radius_mm: () bow corner blend radius R.
+        pick_dwell_s: ()     dwell after each pick.
+        place_dwell_s: ()    dwell after each place.
+        x_min_mm: ()         downstream workspace limit (items lost past it).
+        x_max_mm: ()         upstream workspace limit (items enter here).
+        f_unit_mm: ()        mm per unit in which f of eq. 12 is evaluated.
+        f_offset: ()         the +0.2 of eq. 12, in f units.
+        start_xy_mm: (2,)    start point O.
+        slots_mm: (N, 2)     slot coordinates in fill order.
+    """
+
+    belt_speed_mm_s: Any
+    lam: Any
+    a_max_mm_s2: Any
+    v_max_mm_s: Any
+    h_mm: Any
+    corner_radius_mm: Any
+    pick_dwell_s: Any
+    place_dwell_s: Any
+    x_min_mm: Any
+    x_max_mm: Any
+    f_unit_mm: Any
+    f_offset: Any
+    start_xy_mm: Any
+    slots_mm: Any
+
+
+def make_params(
+    scene: Scene,
+    order: str = "bottom_to_top",
+    belt_speed_mm_s: float | None = None,
+    lam: float | None = None,
+    dtype: Any = np.float32,
+    **overrides: Any,
+) -> Params:
+    """Build traced :class:`Params` from a scene (validated here, before any tracing).
+
+    ``overrides`` may replace any field (e.g. ``a_max_mm_s2=...``); arrays are allowed
+    for sweeps (then vmap over them).
+    """
+    check_order(order)
+    speed = scene.belt_speed_mm_s if belt_speed_mm_s is None else belt_speed_mm_s
+    check_belt_speed(speed, scene)
+    lam = scene.lambda_ if lam is None else lam
+    if np.any(np.asarray(lam) < 0) or not np.all(np.isfinite(np.asarray(lam, dtype=float))):
+        raise ValueError(f"lambda must be a finite number >= 0, got {lam}")
+    values = dict(
+        belt_speed_mm_s=speed,
+        lam=lam,
+        a_max_mm_s2=scene.a_max_mm_s2,
+        v_max_mm_s=scene.v_max_mm_s,
+        h_mm=scene.h_mm,
+        corner_radius_mm=scene.corner_radius_mm,
+        pick_dwell_s=scene.pick_dwell_s,
+        place_dwell_s=scene.place_dwell_s,
+        x_min_mm=scene.x_min_mm,
+        x_max_mm=scene.x_max_mm,
+        f_unit_mm=scene.f_unit_mm,
+        f_offset=scene.f_offset,
+        start_xy_mm=scene.start_xy_mm,
+        slots_mm=scene.slots(order),
+    )
+    for key, value in overrides.items():
+        if key not in values:
+            raise ValueError(f"unknown parameter {key!r}; allowed: {sorted(values)}")
+        arr = np.asarray(value, dtype=np.float64)
+        if key in ("a_max_mm_s2", "v_max_mm_s", "h_mm") and np.any(arr <= 0):
+            raise ValueError(f"{key} must be > 0, got {value}")
+        if key in ("pick_dwell_s", "place_dwell_s", "corner_radius_mm") and np.any(arr < 0):
+            raise ValueError(f"{key} must be >= 0, got {value}")
+        values[key] = value
+    return Params(**{k: np.asarray(v, dtype=dtype) for k, v in values.items()})

@@ -1,0 +1,312 @@
+"""The beat simulator: one pure step shared by all policies, ``lax.scan`` over slots
+(a beat) and over beats (a continuous run), ``vmap`` over layouts and parameters.
+
+One step (slot ``i`` of a beat) at decision time ``t`` with the robot at ``P``:
+
+1. Items of the beat that are neither taken nor lost, whose current x is at most
+   ``x_max`` (entered) and that can still be met before ``x_min`` (see
+   :func:`deltasort_jax.motion.reachable`), are the candidates. Pending items that
+   can no longer be met are lost now; their loss time is when they cross ``x_min``,
+   or the decision time if that is earlier (INTERFACES.md section 3).
+2. If there is no candidate but items of the beat have still to enter, the robot
+   waits until the first of them crosses ``x_max`` (continuous mode), and step 1 is
+   repeated then.
+3. The policy gives a cost per item; the candidate of least cost is picked. The
+   robot meets it where it will be (eq. 9), dwells, carries it along a bow to slot
+   ``B_i``, dwells. A step with no candidate leaves its slot empty and the clock
+   unchanged.
+
+Times are seconds on the run's clock; positions mm; items move in -x.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .motion import bow_path_length, intercept_time, move_duration, reachable
+from .policies import POLICIES, StepView
+from .scene import Params
+
+MODES = ("single", "continuous")
+
+
+class StepCarry(NamedTuple):
+    """State carried through the slots of a beat (N items).
+
+    Fields:
+        t: () clock when the robot is free (after the last place dwell), s.
+        robot_xy: (2,) robot position, mm.
+        taken: (N,) bool, item placed.
+        lost: (N,) bool, item lost.
+        lost_t: (N,) time the item was lost (inf if not lost), s.
+    """
+
+    t: Any
+    robot_xy: Any
+    taken: Any
+    lost: Any
+    lost_t: Any
+
+
+class SlotEvents(NamedTuple):
+    """Per-slot outputs of a beat, each (N,) (or (N, 2) for points).
+
+    ``item`` is -1 where the slot stayed empty; then the other fields are NaN.
+    """
+
+    item: Any
+    t_start: Any
+    t_pick: Any
+    pick_xy: Any
+    t_place: Any
+    place_xy: Any
+    pick_path: Any
+    place_path: Any
+
+
+class BeatResult(NamedTuple):
+    """Outputs of one beat.
+
+    Fields:
+        beat_time_s: () beat start to the end of its last place dwell.
+        t_begin_s: () when the beat started.
+        t_end_s: () when it ended.
+        strokes_mm: () total bow path length of all its moves.
+        misses: () number of its items lost.
+        events: :class:`SlotEvents`, per slot.
+        lost_t: (N,) when each item was lost (inf if not lost).
+        robot_xy: (2,) where the robot ends.
+    """
+
+    beat_time_s: Any
+    t_begin_s: Any
+    t_end_s: Any
+    strokes_mm: Any
+    misses: Any
+    events: SlotEvents
+    lost_t: Any
+    robot_xy: Any
+
+
+def _entry_time(x0, params):
+    """When an item at x0 (at t = 0) crosses x_max; 0 if already inside."""
+    v = params.belt_speed_mm_s
+    gap = jnp.maximum(x0 - params.x_max_mm, 0.0)
+    return jnp.where(gap > 0, gap / jnp.where(v > 0, v, 1.0) + jnp.where(v > 0, 0.0, jnp.inf), 0.0)
+
+
+def _cross_time(x0, params):
+    """When an item at x0 (at t = 0) crosses x_min (inf for a static belt)."""
+    v = params.belt_speed_mm_s
+    return jnp.where(v > 0, (x0 - params.x_min_mm) / jnp.where(v > 0, v, 1.0), jnp.inf)
+
+
+def _candidates(t, carry, x0, y0, params):
+    """Positions at t, the candidate mask, and the items found lost at t."""
+    x = x0 - params.belt_speed_mm_s * t
+    pending = ~(carry.taken | carry.lost)
+    ok = reachable(carry.robot_xy, x, y0, params)
+    newly_lost = pending & ~ok
+    entered = x <= params.x_max_mm
+    return x, pending & ok & entered, newly_lost
+
+
+def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, policy: str):
+    """Fill one slot. ``slot`` is (slot_xy (2,),). Pure; shared by all policies."""
+    (slot_xy,) = slot
+    cost_fn = POLICIES[policy]
+    inf = jnp.array(jnp.inf, dtype=x0.dtype)
+
+    # 1. candidates now; pending items that cannot be met any more are lost
+    _, cand, lost_now = _candidates(carry.t, carry, x0, y0, params)
+    lost = carry.lost | lost_now
+    lost_t = jnp.where(lost_now, jnp.minimum(_cross_time(x0, params), carry.t), carry.lost_t)
+    carry = carry._replace(lost=lost, lost_t=lost_t)
+
+    # 2. nothing to pick yet: wait for the next item of the beat to enter
+    pending = ~(carry.taken | carry.lost)
+    first_entry = jnp.min(jnp.where(pending, _entry_time(x0, params), inf))
+    must_wait = ~cand.any() & pending.any() & jnp.isfinite(first_entry)
+    t = jnp.where(must_wait, jnp.maximum(carry.t, first_entry), carry.t)
+    x, cand2, lost_later = _candidates(t, carry, x0, y0, params)
+    cand = jnp.where(must_wait, cand2, cand)
+    lost_later = lost_later & must_wait
+    carry = carry._replace(
+        lost=carry.lost | lost_later,
+        lost_t=jnp.where(lost_later, jnp.minimum(_cross_time(x0, params), t), carry.lost_t),
+    )
+
+    # 3. the policy's choice, then the two moves
+    view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=priority)
+    cost = jnp.where(cand, cost_fn(view, params), inf)
+    j = jnp.argmin(cost)
+    has = cand.any()
+
+    item_now = jnp.stack([x[j], y0[j]])
+    tau = intercept_time(carry.robot_xy, item_now, params)
+    pick_xy = item_now - jnp.stack([params.belt_speed_mm_s * tau, jnp.zeros_like(tau)])
+    t_pick = t + tau
+    d1 = jnp.sqrt(jnp.sum((pick_xy - carry.robot_xy) ** 2))
+    d2 = jnp.sqrt(jnp.sum((slot_xy - pick_xy) ** 2))
+    s1 = bow_path_length(d1, params.h_mm, params.corner_radius_mm)
+    s2 = bow_path_length(d2, params.h_mm, params.corner_radius_mm)
+    t_place = t_pick + params.pick_dwell_s + move_duration(d2, params)
+    t_free = t_place + params.place_dwell_s
+
+    nan = jnp.array(jnp.nan, dtype=x0.dtype)
+    sel = lambda a: jnp.where(has, a, nan)
+    events = SlotEvents(
+        item=jnp.where(has, j, -1),
+        t_start=sel(t),
+        t_pick=sel(t_pick),
+        pick_xy=jnp.where(has, pick_xy, nan),
+        t_place=sel(t_place),
+        place_xy=jnp.where(has, slot_xy, nan),
+        pick_path=sel(s1),
+        place_path=sel(s2),
+    )
+    new = StepCarry(
+        t=jnp.where(has, t_free, carry.t),
+        robot_xy=jnp.where(has, slot_xy, carry.robot_xy),
+        taken=carry.taken.at[j].set(carry.taken[j] | has),
+        lost=carry.lost,
+        lost_t=carry.lost_t,
+    )
+    return new, events
+
+
+def simulate_beat(
+    items_xy,
+    params: Params,
+    policy: str = "greedy",
+    t0=0.0,
+    robot_xy=None,
+    priority=None,
+    unroll: int = 1,
+) -> BeatResult:
+    """Simulate one beat: a ``lax.scan`` of :func:`beat_step` over its slots.
+
+    Args:
+        items_xy: (N, 2) item positions at t = 0 of the run's clock (x ascending).
+        params: :class:`Params`; ``params.slots_mm`` is (N, 2).
+        policy: one of ``fs``, ``greedy_nc``, ``greedy``, ``order`` (static).
+        t0: () when the beat starts (the robot is free).
+        robot_xy: (2,) robot position at t0 (default: ``params.start_xy_mm``).
+        priority: (N,) rank of each item, for the ``order`` policy.
+    Returns:
+        :class:`BeatResult`.
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    items_xy = jnp.asarray(items_xy, dtype=dtype)
+    n = items_xy.shape[0]
+    x0, y0 = items_xy[:, 0], items_xy[:, 1]
+    if priority is None:
+        priority = jnp.arange(n)
+    robot_xy = params.start_xy_mm if robot_xy is None else robot_xy
+    t0 = jnp.asarray(t0, dtype=dtype)
+    carry = StepCarry(
+        t=t0,
+        robot_xy=jnp.asarray(robot_xy, dtype=dtype),
+        taken=jnp.zeros(n, bool),
+        lost=jnp.zeros(n, bool),
+        lost_t=jnp.full(n, jnp.inf, dtype=dtype),
+    )
+    step = functools.partial(
+        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy
+    )
+    carry, ev = jax.lax.scan(step, carry, (params.slots_mm,), unroll=unroll)
+    # a beat ends when its last place dwell ends; items still pending at the end
+    # (none in a well-formed beat) are counted as lost at the end of the beat.
+    pending = ~(carry.taken | carry.lost)
+    lost_t = jnp.where(pending, carry.t, carry.lost_t)
+    strokes = jnp.nansum(ev.pick_path) + jnp.nansum(ev.place_path)
+    return BeatResult(
+        beat_time_s=carry.t - t0,
+        t_begin_s=t0,
+        t_end_s=carry.t,
+        strokes_mm=strokes,
+        misses=jnp.sum(jnp.isfinite(lost_t)),
+        events=ev,
+        lost_t=lost_t,
+        robot_xy=carry.robot_xy,
+    )
+
+
+def simulate_run(
+    layout_xy,
+    params: Params,
+    policy: str = "greedy",
+    mode: str = "single",
+    priority=None,
+    unroll: int = 1,
+) -> BeatResult:
+    """Simulate the beats of one layout.
+
+    Args:
+        layout_xy: (K, N, 2) items of K beats (beat k owns row k), at t = 0.
+        params: :class:`Params` (unbatched; vmap this function to batch).
+        policy: static policy name.
+        mode: ``single`` -- every beat is independent, starts at t = 0 from
+            ``start_xy_mm`` (Tables 2-3); ``continuous`` -- one stream on one clock,
+            each beat starting when the previous one ends, from where it ended
+            (Table 4).
+        priority: (K, N) ranks for the ``order`` policy.
+    Returns:
+        :class:`BeatResult` with a leading beat axis K on every field.
+    """
+    layout_xy = jnp.asarray(layout_xy, dtype=params.belt_speed_mm_s.dtype)
+    k, n, _ = layout_xy.shape
+    if priority is None:
+        priority = jnp.broadcast_to(jnp.arange(n), (k, n))
+    if mode == "single":
+        return jax.vmap(lambda xy, pr: simulate_beat(xy, params, policy, priority=pr, unroll=unroll))(
+            layout_xy, priority
+        )
+
+    def one_beat(carry, inputs):
+        t, robot_xy = carry
+        xy, pr = inputs
+        res = simulate_beat(xy, params, policy, t0=t, robot_xy=robot_xy, priority=pr, unroll=unroll)
+        return (res.t_end_s, res.robot_xy), res
+
+    dtype = params.belt_speed_mm_s.dtype
+    init = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype))
+    _, res = jax.lax.scan(one_beat, init, (layout_xy, priority))
+    return res
+
+
+@functools.partial(jax.jit, static_argnames=("policy", "mode", "unroll"))
+def simulate_run_jit(layout_xy, params, priority=None, *, policy="greedy", mode="single", unroll=1):
+    """Jitted :func:`simulate_run` (policy, mode static; params traced)."""
+    return simulate_run(layout_xy, params, policy, mode, priority, unroll)
+
+
+def check_layout(layout_xy, scene, mode: str) -> np.ndarray:
+    """Validate a (K, N, 2) layout before any tracing; returns it as float64."""
+    arr = np.asarray(layout_xy, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[2] != 2:
+        raise ValueError(f"layout must have shape (beats, items_per_beat, 2), got {arr.shape}")
+    if arr.shape[1] != scene.items_per_beat:
+        raise ValueError(
+            f"items per beat in the layout ({arr.shape[1]}) must equal the number of slots "
+            f"items_per_beat = {scene.items_per_beat}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("layout contains NaN or infinite coordinates")
+    y = arr[..., 1]
+    if np.any(y < scene.belt_y_min_mm) or np.any(y > scene.belt_y_max_mm):
+        raise ValueError(
+            f"layout y must lie on the belt, in [belt_y_min_mm, belt_y_max_mm] = "
+            f"[{scene.belt_y_min_mm}, {scene.belt_y_max_mm}], got [{y.min()}, {y.max()}]"
+        )
+    x = arr[..., 0]
+    if np.any(x <= scene.x_min_mm):
+        raise ValueError(f"layout x must be > x_min_mm = {scene.x_min_mm} (items already lost)")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    return arr
