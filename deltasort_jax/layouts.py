@@ -20,8 +20,8 @@ from .scene import Scene
 LAYOUT_COLUMNS = ("item", "x_mm", "y_mm")
 
 
-def random_beats(key, scene: Scene, n_beats: int, stream: bool = False, dtype=jnp.float32):
-    """Draw ``n_beats`` beats of ``items_per_beat`` items.
+def random_beats(key, scene: Scene, n_beats: int, stream: bool = False, dtype=None):
+    """Draw ``n_beats`` beats of ``items_per_beat`` items (default dtype: float64 under x64).
 
     Args:
         key: a ``jax.random`` key.
@@ -31,22 +31,25 @@ def random_beats(key, scene: Scene, n_beats: int, stream: bool = False, dtype=jn
     Returns:
         (n_beats, items_per_beat, 2) positions at t = 0, x ascending within a beat.
     """
+    if dtype is None:
+        dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     n = scene.items_per_beat
     kx, ky = jax.random.split(key)
     length = scene.beat_length_mm
-    x = scene.x_max_mm - length + length * jax.random.uniform(kx, (n_beats, n), dtype)
-    y = jax.random.uniform(
-        ky, (n_beats, n), dtype, minval=scene.belt_y_min_mm, maxval=scene.belt_y_max_mm
-    )
+    # drawn in float32 whatever the dtype, so x64 and x32 runs see the same layouts
+    ux = jax.random.uniform(kx, (n_beats, n), jnp.float32).astype(dtype)
+    uy = jax.random.uniform(ky, (n_beats, n), jnp.float32).astype(dtype)
+    x = scene.x_max_mm - length + length * ux
+    y = scene.belt_y_min_mm + (scene.belt_y_max_mm - scene.belt_y_min_mm) * uy
     if stream:
-        x = x + length * jnp.arange(n_beats, dtype=dtype)[:, None]
+        x = x + length * jnp.arange(n_beats).astype(dtype)[:, None]
     order = jnp.argsort(x, axis=1)
     x = jnp.take_along_axis(x, order, axis=1)
     y = jnp.take_along_axis(y, order, axis=1)
     return jnp.stack([x, y], axis=-1)
 
 
-def random_layouts(key, scene: Scene, n_layouts: int, n_beats: int, stream: bool, dtype=jnp.float32):
+def random_layouts(key, scene: Scene, n_layouts: int, n_beats: int, stream: bool, dtype=None):
     """(n_layouts, n_beats, N, 2): one independent layout per ``fold_in(key, i)``."""
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_layouts))
     return jax.vmap(lambda k: random_beats(k, scene, n_beats, stream, dtype))(keys)
