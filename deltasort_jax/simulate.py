@@ -112,7 +112,9 @@ def _candidates(t, carry, x0, y0, params):
     pending = ~(carry.taken | carry.lost)
     ok = reachable(carry.robot_xy, x, y0, params)
     newly_lost = pending & ~ok
-    entered = x <= params.x_max_mm
+    # inside once x <= x_max; the entry-time test keeps an item the robot waited for
+    # entered at its entry time whatever the rounding of x0 - v * t (FMA, float32)
+    entered = (x <= params.x_max_mm) | (t >= _entry_time(x0, params))
     return x, pending & ok & entered, newly_lost
 
 
