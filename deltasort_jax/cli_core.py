@@ -105,7 +105,7 @@ def cmd_simulate(args) -> int:
     else:
         n_beats = args.beats or (50 if args.mode == "continuous" else 10)
         layout = np.asarray(random_beats(jax.random.PRNGKey(args.seed), scene, n_beats,
-                                         stream=args.mode == "continuous", dtype=np.float64))
+                                         stream=args.mode == "continuous"))
     layout = check_layout(layout, scene, args.mode)
     priority = None
     if args.plan:

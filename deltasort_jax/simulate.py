@@ -118,8 +118,14 @@ def _candidates(t, carry, x0, y0, params):
     return x, pending & ok & entered, newly_lost
 
 
-def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, policy: str):
-    """Fill one slot. ``slot`` is (slot_xy (2,),). Pure; shared by all policies."""
+def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, policy: str,
+              wait: bool = True):
+    """Fill one slot. ``slot`` is (slot_xy (2,),). Pure; shared by all policies.
+
+    ``wait`` (static) enables step 2; a beat whose items are all inside the workspace
+    at its start never needs it (items only move downstream), which saves one
+    candidate pass per step.
+    """
     (slot_xy,) = slot
     cost_fn = POLICIES[policy]
     inf = jnp.array(jnp.inf, dtype=x0.dtype)
@@ -131,17 +137,20 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     carry = carry._replace(lost=lost, lost_t=lost_t)
 
     # 2. nothing to pick yet: wait for the next item of the beat to enter
-    pending = ~(carry.taken | carry.lost)
-    first_entry = jnp.min(jnp.where(pending, _entry_time(x0, params), inf))
-    must_wait = ~cand.any() & pending.any() & jnp.isfinite(first_entry)
-    t = jnp.where(must_wait, jnp.maximum(carry.t, first_entry), carry.t)
-    x, cand2, lost_later = _candidates(t, carry, x0, y0, params)
-    cand = jnp.where(must_wait, cand2, cand)
-    lost_later = lost_later & must_wait
-    carry = carry._replace(
-        lost=carry.lost | lost_later,
-        lost_t=jnp.where(lost_later, jnp.minimum(_cross_time(x0, params), t), carry.lost_t),
-    )
+    t = carry.t
+    x = x0 - params.belt_speed_mm_s * t
+    if wait:
+        pending = ~(carry.taken | carry.lost)
+        first_entry = jnp.min(jnp.where(pending, _entry_time(x0, params), inf))
+        must_wait = ~cand.any() & pending.any() & jnp.isfinite(first_entry)
+        t = jnp.where(must_wait, jnp.maximum(carry.t, first_entry), carry.t)
+        x, cand2, lost_later = _candidates(t, carry, x0, y0, params)
+        cand = jnp.where(must_wait, cand2, cand)
+        lost_later = lost_later & must_wait
+        carry = carry._replace(
+            lost=carry.lost | lost_later,
+            lost_t=jnp.where(lost_later, jnp.minimum(_cross_time(x0, params), t), carry.lost_t),
+        )
 
     # 3. the policy's choice, then the two moves
     view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=priority)
@@ -190,6 +199,7 @@ def simulate_beat(
     robot_xy=None,
     priority=None,
     unroll: int = 1,
+    wait: bool = True,
 ) -> BeatResult:
     """Simulate one beat: a ``lax.scan`` of :func:`beat_step` over its slots.
 
@@ -200,6 +210,9 @@ def simulate_beat(
         t0: () when the beat starts (the robot is free).
         robot_xy: (2,) robot position at t0 (default: ``params.start_xy_mm``).
         priority: (N,) rank of each item, for the ``order`` policy.
+        unroll: ``lax.scan`` unroll (static).
+        wait: allow waiting for items to enter (static; needed unless every item is
+            inside the workspace at ``t0``, see :func:`beat_step`).
     Returns:
         :class:`BeatResult`.
     """
@@ -219,7 +232,7 @@ def simulate_beat(
         lost_t=jnp.full(n, jnp.inf, dtype=dtype),
     )
     step = functools.partial(
-        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy
+        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, wait=wait
     )
     carry, ev = jax.lax.scan(step, carry, (params.slots_mm,), unroll=unroll)
     # a beat ends when its last place dwell ends; items still pending at the end
@@ -266,9 +279,11 @@ def simulate_run(
     if priority is None:
         priority = jnp.broadcast_to(jnp.arange(n), (k, n))
     if mode == "single":
-        return jax.vmap(lambda xy, pr: simulate_beat(xy, params, policy, priority=pr, unroll=unroll))(
-            layout_xy, priority
-        )
+        # single beats start with all items inside the workspace (check_layout), so
+        # they never wait
+        return jax.vmap(
+            lambda xy, pr: simulate_beat(xy, params, policy, priority=pr, unroll=unroll, wait=False)
+        )(layout_xy, priority)
 
     def one_beat(carry, inputs):
         t, robot_xy = carry
@@ -309,6 +324,11 @@ def check_layout(layout_xy, scene, mode: str) -> np.ndarray:
     x = arr[..., 0]
     if np.any(x <= scene.x_min_mm):
         raise ValueError(f"layout x must be > x_min_mm = {scene.x_min_mm} (items already lost)")
+    if mode == "single" and np.any(x > scene.x_max_mm):
+        raise ValueError(
+            f"in single mode every item must lie inside the workspace at the beat's start, "
+            f"x in (x_min_mm, x_max_mm] = ({scene.x_min_mm}, {scene.x_max_mm}]; got x up to {x.max()}"
+        )
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     return arr
