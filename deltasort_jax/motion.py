@@ -205,7 +205,7 @@ def _distance(ax, ay, px, py):
     return jnp.sqrt((ax - px) ** 2 + (ay - py) ** 2)
 
 
-def intercept_time(from_xy, item_xy, params, iterations: int = 4):
+def intercept_time(from_xy, item_xy, params, iterations: int = 6):
     """Solve eq. 9: the move time ``tau`` to meet an item moving at -belt_speed in x.
 
     Args:
@@ -214,7 +214,9 @@ def intercept_time(from_xy, item_xy, params, iterations: int = 4):
         params: :class:`Params` (belt speed, h, R, v_max, a_max).
         iterations: Newton steps after the start ``tau_0 = T(|A - P|)``. Validation
             keeps the fixed-point map a contraction with factor <= 1/2; at belt
-            speeds of a few mm/s the factor is ~1e-3 and 2 steps reach 1e-12 s.
+            speeds of a few mm/s the factor is ~1e-3 and 2 steps reach 1e-12 s; at the
+            largest allowed speed, items near the kinks of T(S(d)) need 5 steps for
+            1e-9 s (tests/test_motion.py), so 6 are taken.
     Returns:
         tau in s; the pick point is ``item_xy - (belt_speed * tau, 0)``.
     """
