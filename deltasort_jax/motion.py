@@ -95,7 +95,7 @@ def bow_point(s, start_xy, end_xy, z0_mm, h_mm, corner_radius_mm):
     z = jnp.select(
         [s <= b1, s <= b2, s <= b3, s <= b4],
         [z0_mm + s, top - r + r * jnp.sin(phi1), jnp.full_like(s, top), top - r + r * jnp.cos(phi2)],
-        top - (s - b4),
+        top - r - (s - b4),  # the descent starts below the second arc
     )
     xy = start_xy + off[..., None] * u
     return jnp.concatenate([xy, z[..., None]], axis=-1)
