@@ -1,0 +1,249 @@
+"""The physics of one move: the modified trapezoid law (eq. 17, integrated numerically),
+bow paths (eqs. 2-3), and interception of a moving item (eq. 9)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from deltasort_jax.motion import (
+    MT_K,
+    bow_path_length,
+    bow_point,
+    intercept_time,
+    modified_trapezoid_duration,
+    modified_trapezoid_profile,
+    move_duration,
+    reachable,
+)
+from deltasort_jax.scene import Scene, make_params
+
+V_MAX = 5000.0
+A_MAX = 101655.9
+
+
+def _cumtrapz(y, t):
+    out = np.zeros_like(y)
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))
+    return out
+
+
+def _eq17_acceleration(t, T, a_max):
+    """eq. 17 over one accelerate-decelerate period [0, T] (last segment 4 pi / T)."""
+    w = 4.0 * np.pi / T
+    return np.select(
+        [t <= T / 8, t <= 3 * T / 8, t <= 5 * T / 8, t <= 7 * T / 8, t <= T],
+        [a_max * np.sin(w * t), np.full_like(t, a_max), a_max * np.cos(w * (t - 3 * T / 8)),
+         np.full_like(t, -a_max), -a_max * np.cos(w * (t - 7 * T / 8))],
+        0.0,
+    )
+
+
+def _numerical_move(path_mm, v_max=V_MAX, a_max=A_MAX, n=400_001):
+    """Acceleration of a whole move built from eq. 17 alone: its first half (to v_max,
+    or to the peak speed of a short move), a cruise, its second half; then integrated
+    twice with the trapezoid rule."""
+    k = 1.0 / np.pi + 0.5
+    t_a = v_max / (k * a_max)
+    if path_mm < v_max * t_a:  # short move: v_max not reached, same peak acceleration
+        t_a = np.sqrt(path_mm / (k * a_max))
+        cruise = 0.0
+    else:
+        cruise = (path_mm - v_max * t_a) / v_max
+    total = 2 * t_a + cruise
+    t = np.linspace(0.0, total, n)
+    a = np.where(t <= t_a, _eq17_acceleration(t, 2 * t_a, a_max),
+                 np.where(t <= t_a + cruise, 0.0, _eq17_acceleration(t - cruise, 2 * t_a, a_max)))
+    v = _cumtrapz(a, t)
+    s = _cumtrapz(v, t)
+    return t, a, v, s, t_a, total
+
+
+@pytest.mark.parametrize("path_mm", [950.0, 301.0, 120.0, 1.0])
+def test_modified_trapezoid__integrated_eq17_reaches_S_at_rest(path_mm):
+    t, a, v, s, t_a, total = _numerical_move(path_mm)
+    dt = t[1] - t[0]
+    v_peak = MT_K * A_MAX * t_a
+    assert v_peak <= V_MAX * (1 + 1e-12)
+    assert abs(v.max() - v_peak) < 1e-6 * v_peak  # k = 1/pi + 1/2: v(T_a) = k a_max T_a
+    assert abs(v[-1]) < 1e-6 * v_peak  # ends at rest
+    assert abs(s[-1] - path_mm) < 1e-6 * path_mm  # ends at S
+    assert np.max(np.abs(np.diff(v))) <= A_MAX * dt * (1 + 1e-9)  # v continuous
+    jerk = np.gradient(a, t)
+    peak = 2 * np.pi * A_MAX / t_a  # 4 pi a_max / T with T = 2 T_a
+    assert np.max(np.abs(np.diff(a))) <= peak * dt * (1 + 1e-6)  # a continuous
+    assert abs(np.max(np.abs(jerk)) - peak) < 1e-3 * peak
+    # the closed-form duration is where the integrated move comes to rest at S
+    dur = float(modified_trapezoid_duration(jnp.float64(path_mm), V_MAX, A_MAX))
+    assert dur == pytest.approx(total, rel=1e-12)
+
+
+@pytest.mark.parametrize("path_mm", [950.0, 301.0, 120.0, 1.0])
+def test_modified_trapezoid_profile__matches_eq17_and_its_integrals(path_mm):
+    t, a_num, v_num, s_num, t_a, total = _numerical_move(path_mm)
+    s, v, a, j = (np.asarray(q) for q in modified_trapezoid_profile(jnp.asarray(t), path_mm, V_MAX, A_MAX))
+    v_peak = MT_K * A_MAX * t_a
+    np.testing.assert_allclose(a, a_num, atol=1e-9 * A_MAX)
+    np.testing.assert_allclose(v, v_num, atol=1e-6 * v_peak)
+    np.testing.assert_allclose(s, s_num, atol=1e-6 * path_mm)
+    # internal consistency: v = ds/dt, a = dv/dt, jerk = da/dt (numerically)
+    np.testing.assert_allclose(_cumtrapz(v, t), s, atol=1e-6 * path_mm)
+    np.testing.assert_allclose(_cumtrapz(a, t), v, atol=1e-6 * v_peak)
+    np.testing.assert_allclose(_cumtrapz(j, t), a, atol=1e-4 * A_MAX)
+    assert np.max(np.abs(j)) == pytest.approx(2 * np.pi * A_MAX / t_a, rel=1e-4)
+    assert np.max(np.abs(a)) == pytest.approx(A_MAX, rel=1e-6)
+
+
+@pytest.mark.parametrize("path_mm", [950.0, 301.0, 120.0, 1.0])
+def test_modified_trapezoid_profile__ends_at_S_exactly_at_the_closed_form_duration(path_mm):
+    dur = float(modified_trapezoid_duration(jnp.float64(path_mm), V_MAX, A_MAX))
+    ts = jnp.asarray([0.0, dur * 0.99, dur, dur * 1.5])
+    s, v, a, _ = (np.asarray(q) for q in modified_trapezoid_profile(ts, path_mm, V_MAX, A_MAX))
+    assert s[0] == 0.0 and v[0] == 0.0
+    assert s[1] < path_mm
+    assert s[2] == pytest.approx(path_mm, rel=1e-12) and abs(v[2]) < 1e-9 * V_MAX
+    assert s[3] == pytest.approx(path_mm, rel=1e-12) and v[3] == pytest.approx(0.0, abs=1e-9)
+    grid = jnp.linspace(0.0, dur, 5001)
+    s_grid, v_grid, _, _ = (np.asarray(q) for q in modified_trapezoid_profile(grid, path_mm, V_MAX, A_MAX))
+    assert np.all(np.diff(s_grid) >= 0) and np.all(v_grid >= -1e-9)
+
+
+def test_modified_trapezoid_duration__is_continuous_and_increasing_at_the_switch():
+    t_a = V_MAX / (MT_K * A_MAX)
+    s_switch = V_MAX * t_a
+    s = jnp.asarray(s_switch * np.array([1 - 1e-9, 1.0, 1 + 1e-9]))
+    d = np.asarray(modified_trapezoid_duration(s, V_MAX, A_MAX))
+    assert d[1] == pytest.approx(2 * t_a, rel=1e-12)
+    assert np.all(np.diff(d) > 0) and abs(d[2] - d[0]) < 1e-9
+    grid = jnp.linspace(0.0, 3 * s_switch, 10_001)
+    assert np.all(np.diff(np.asarray(modified_trapezoid_duration(grid, V_MAX, A_MAX))) > 0)
+
+
+# ---------------------------------------------------------------------------------
+# bow paths (eqs. 2-3)
+# ---------------------------------------------------------------------------------
+def test_bow_path_length__shrinks_the_corner_radius_to_half_d_below_2R():
+    h, r = 150.0, 50.0
+    d = np.array([0.0, 10.0, 60.0, 99.0, 100.0, 250.0, 800.0])
+    got = np.asarray(bow_path_length(jnp.asarray(d), h, r))
+    want = d + 2 * h - (4 - np.pi) * np.minimum(r, d / 2)
+    np.testing.assert_allclose(got, want, rtol=1e-14)
+    assert got[0] == 2 * h  # straight up and down: no corner at all
+
+
+def test_bow_path_length__is_continuous_and_increasing_in_d():
+    h, r = 150.0, 50.0
+    eps = 1e-9
+    left, mid, right = np.asarray(bow_path_length(jnp.asarray([2 * r - eps, 2 * r, 2 * r + eps]), h, r))
+    assert abs(right - left) < 1e-8 and left < mid < right
+    d = jnp.linspace(0.0, 1000.0, 20_001)
+    assert np.all(np.diff(np.asarray(bow_path_length(d, h, r))) > 0)
+
+
+def test_bow_path_length__corner_radius_is_capped_by_h():
+    # R_eff = min(R, d/2, h): with R = h the blend takes the whole climb
+    s = float(bow_path_length(jnp.float64(500.0), 150.0, 150.0))
+    assert s == pytest.approx(500.0 + 300.0 - (4 - np.pi) * 150.0)
+
+
+@pytest.mark.parametrize(
+    ("start", "end", "r"),
+    [((0.0, 0.0), (300.0, -200.0), 50.0), ((-120.0, 40.0), (-100.0, 10.0), 50.0),
+     ((10.0, 10.0), (10.0, 10.0), 50.0), ((0.0, 0.0), (400.0, 0.0), 0.0),
+     ((0.0, 0.0), (0.0, 500.0), 150.0)],
+)
+def test_bow_point__arc_length_and_endpoints_match_S(start, end, r):
+    h, z0 = 150.0, -850.0
+    d = math.dist(start, end)
+    total = float(bow_path_length(jnp.float64(d), h, r))
+    s = jnp.linspace(0.0, total, 40_001)
+    pts = np.asarray(bow_point(s, jnp.asarray(start), jnp.asarray(end), z0, h, r))
+    np.testing.assert_allclose(pts[0], [*start, z0], atol=1e-9)
+    np.testing.assert_allclose(pts[-1], [*end, z0], atol=1e-9)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    step = total / 40_000
+    # chords are exact on straight parts, 1e-9 short on arcs; a sharp corner (R = 0)
+    # cuts at most one step's worth per corner
+    assert seg.sum() == pytest.approx(total, rel=1e-6, abs=0.0 if r > 0 else 2 * step)
+    if r > 0:
+        np.testing.assert_allclose(seg, step, rtol=1e-4)  # unit speed in s
+    assert pts[:, 2].max() == pytest.approx(z0 + h, abs=1e-9)
+    assert pts[:, 2].min() >= z0 - 1e-9
+    if d > 0:  # stays in the vertical plane through both points
+        u = (np.asarray(end) - np.asarray(start)) / d
+        off = pts[:, :2] - np.asarray(start)
+        np.testing.assert_allclose(off[:, 0] * u[1] - off[:, 1] * u[0], 0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------
+# interception (eq. 9) and reachability
+# ---------------------------------------------------------------------------------
+def _move_time64(d, h, r, v_max, a_max):
+    k = 1.0 / math.pi + 0.5
+    path = d + 2 * h - (4 - math.pi) * min(r, d / 2, h)
+    t_a = v_max / (k * a_max)
+    return path / v_max + t_a if path >= v_max * t_a else 2 * math.sqrt(path / (k * a_max))
+
+
+def _brentq_tau(p_xy, a_xy, v, scene):
+    def f(tau):
+        d = math.hypot(a_xy[0] - v * tau - p_xy[0], a_xy[1] - p_xy[1])
+        return tau - _move_time64(d, scene.h_mm, scene.corner_radius_mm, scene.v_max_mm_s, scene.a_max_mm_s2)
+
+    return brentq(f, 0.0, 10.0, xtol=1e-13, rtol=4 * np.finfo(float).eps)
+
+
+def _random_points(rng, n):
+    p = rng.uniform(-400.0, 400.0, (n, 2))
+    a = np.c_[rng.uniform(-400.0, 400.0, n), rng.uniform(-375.0, -75.0, n)]
+    # items close to the robot: the kinks of S(d) at d = 2R and of T(S) at v_max T_a
+    near = n // 4
+    a[:near] = p[:near] + rng.normal(0.0, 1.0, (near, 2)) * rng.choice([0.3, 3.0, 60.0], (near, 1))
+    # items passing right through the robot's point (d(tau) has a kink at 0)
+    a[near:2 * near, 1] = p[near:2 * near, 1]
+    return p, a
+
+
+@pytest.mark.parametrize("speed", [0.0, 7.0, 300.0, "max/2", "max"])
+def test_intercept_time__solves_eq9_to_1e_9_s(speed):
+    scene = Scene()
+    v = {"max": scene.max_belt_speed_mm_s, "max/2": scene.max_belt_speed_mm_s / 2}.get(speed, speed)
+    params = make_params(scene, belt_speed_mm_s=v, dtype=np.float64)
+    rng = np.random.default_rng(9)
+    p, a = _random_points(rng, 1500)
+    tau = np.asarray(jax.jit(jax.vmap(lambda q, b: intercept_time(q, b, params)))(p, a))
+    ref = np.array([_brentq_tau(p[i], a[i], v, scene) for i in range(len(p))])
+    assert np.max(np.abs(tau - ref)) < 1e-9
+    # and it is a solution: tau = T(S(|A(t0 + tau) - P|))
+    pick = a - np.c_[v * tau, np.zeros_like(tau)]
+    again = np.asarray(move_duration(jnp.asarray(np.linalg.norm(pick - p, axis=1)), params))
+    assert np.max(np.abs(again - tau)) < 1e-9
+
+
+@pytest.mark.parametrize("speed", [0.0, 7.0, 12.0, 300.0, "max"])
+def test_reachable__agrees_with_solving_the_intercept_near_x_min(speed):
+    scene = Scene()
+    v = scene.max_belt_speed_mm_s if speed == "max" else speed
+    params = make_params(scene, belt_speed_mm_s=v, dtype=np.float64)
+    rng = np.random.default_rng(3)
+    n = 1200
+    p = rng.uniform(-400.0, 400.0, (n, 2))
+    y = rng.uniform(-375.0, -75.0, n)
+    x = rng.uniform(-399.0, 400.0, n)
+    # half of the items sit just around the last point where they can still be met
+    d_star = np.hypot(scene.x_min_mm - p[:, 0], y - p[:, 1])
+    t_star = np.array([_move_time64(d, scene.h_mm, scene.corner_radius_mm, scene.v_max_mm_s,
+                                    scene.a_max_mm_s2) for d in d_star])
+    rel = rng.choice([-1e-2, -1e-5, 1e-5, 1e-2, 0.5], n // 2)
+    x[: n // 2] = scene.x_min_mm + np.maximum(v * t_star[: n // 2] * (1 + rel), 1e-3)
+    got = np.asarray(jax.vmap(lambda q, xi, yi: reachable(q, xi, yi, params))(p, x, y))
+    tau = np.array([_brentq_tau(p[i], (x[i], y[i]), v, scene) for i in range(n)])
+    want = x - v * tau > scene.x_min_mm
+    np.testing.assert_array_equal(got, want)
+    if v > 0:
+        assert 0 < want.sum() < n  # both outcomes occur
