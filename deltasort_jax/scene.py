@@ -82,8 +82,8 @@ class Scene:
     # default belt speed of the CLI
     belt_speed_mm_s: float = 7.0
     # Delta robot kinematics (issue 4): working plane height and joint limits
-    work_z_mm: float = -850.0
-    max_joint_speed_rad_s: float = 30.0
+    work_z_mm: float = -750.0
+    max_joint_speed_rad_s: float = 31.4
     max_joint_accel_rad_s2: float = 1500.0
 
     # ----------------------------------------------------------------------------

@@ -1,0 +1,255 @@
+"""Kinematics subcommands: ``trajectory``, ``workspace``, ``joint-report``.
+
+* ``deltasort trajectory --events E.csv --out T.csv [--dt 0.001] [--mode single|continuous]
+  [--figure F.png --beat 0 --slot 3]`` -- joint-space trajectory of every move of an event
+  log (INTERFACES.md section 7), its peak joint speeds/accelerations against the scene's
+  limits, and optionally a figure of one slot's two moves.
+* ``deltasort workspace [--json] [--grid 41] [--figure F.png]`` -- reachability and
+  conditioning of the workspace at the working height and at the bow top.
+* ``deltasort joint-report [--events E.csv | --beats 1000 --policy greedy ...] [--json]``
+  -- per-move peak joint speed and acceleration over a run or over random single beats,
+  flagging every move over the scene's joint limits.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from .cli_core import add_scene_args
+from .scene import ORDERS, check_order, load_scene
+from .trajectory import MODES
+
+REPORT_POLICIES = ("fs", "greedy_nc", "greedy")
+
+
+def _x64(args) -> None:
+    if getattr(args, "x64", False):
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+def _check_points(points: int) -> None:
+    if not 2 <= points <= 4096:
+        raise ValueError(f"points must be in [2, 4096], got {points}")
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2, default=_json_default))
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def _summary_line(rep: dict) -> str:
+    v, a = rep["limits"]["max_joint_speed_rad_s"], rep["limits"]["max_joint_accel_rad_s2"]
+    return (f"{rep['moves']} moves: peak joint speed {max(rep['peak_joint_speed_rad_s']):.2f} rad/s "
+            f"(limit {v:g}), peak joint acceleration {max(rep['peak_joint_accel_rad_s2']):.1f} rad/s^2 "
+            f"(limit {a:g}); over the speed limit: {rep['moves_over_speed_limit']}, over the acceleration "
+            f"limit: {rep['moves_over_accel_limit']}, unreachable: {rep['moves_unreachable']}")
+
+
+# ---------------------------------------------------------------------------------
+def cmd_trajectory(args) -> int:
+    from .trajectory import (
+        events_peaks,
+        limit_report,
+        moves_from_events,
+        plot_slot,
+        read_events_csv,
+        sample_moves,
+        write_trajectory_csv,
+    )
+
+    _x64(args)
+    scene = load_scene(args.scene)
+    _check_mode(args.mode)
+    _check_points(args.points)
+    if not (np.isfinite(args.dt) and 1e-6 <= args.dt <= 1.0):
+        raise ValueError(f"dt must be in [1e-6, 1] s, got {args.dt}")
+    if args.figure and (args.beat is None or args.slot is None):
+        raise ValueError("--figure needs --beat and --slot (the slot whose two moves are drawn)")
+    t0 = time.perf_counter()
+    moves = moves_from_events(read_events_csv(args.events), scene, args.mode)
+    if args.figure and not np.any((moves.beat == args.beat) & (moves.slot == args.slot)):
+        raise ValueError(f"--beat {args.beat} --slot {args.slot}: no such picked slot in {args.events}")
+    df = sample_moves(moves, scene, args.dt)
+    write_trajectory_csv(args.out, df)
+    peaks = events_peaks(moves, scene, args.points)
+    rep, flagged = limit_report(peaks, np.ones(len(moves.kind), bool), moves.beat, moves.slot,
+                                moves.kind, scene, top=args.top)
+    if args.figure:
+        plot_slot(df, scene, args.beat, args.slot, args.figure)
+    out = {"events": str(args.events), "out": str(args.out), "mode": args.mode, "dt_s": args.dt,
+           "samples": len(df), "points_per_move_for_peaks": 5 * max(2, args.points // 5), **rep,
+           "figure": args.figure, "wall_s": round(time.perf_counter() - t0, 3)}
+    if args.json:
+        _print_json(out)
+    else:
+        print(f"trajectory: {len(df)} samples of {len(moves.kind)} moves -> {args.out}"
+              + (f"; figure -> {args.figure}" if args.figure else ""))
+        print(_summary_line(rep))
+    return 0
+
+
+# ---------------------------------------------------------------------------------
+def cmd_workspace(args) -> int:
+    from .kinematics import workspace_report
+
+    _x64(args)
+    scene = load_scene(args.scene)
+    if not 2 <= args.grid <= 1001:
+        raise ValueError(f"grid must be in [2, 1001], got {args.grid}")
+    if not args.cond_singular > 1:
+        raise ValueError(f"cond-singular must be > 1, got {args.cond_singular}")
+    rep = workspace_report(scene, args.grid, args.cond_singular)
+    if args.figure:
+        _plot_workspace(scene, args.grid, args.cond_singular, args.figure)
+        rep["figure"] = args.figure
+    if args.json:
+        _print_json(rep)
+    else:
+        for name in ("work_plane", "band", "bow_top"):
+            r = rep[name]
+            extra = ""
+            if r.get("cond_max") is not None:
+                extra = (f", theta in [{np.degrees(r['theta_min_rad']):.1f}, {np.degrees(r['theta_max_rad']):.1f}]"
+                         f" deg, condition number in [{r['cond_min']:.2f}, {r['cond_max']:.2f}]")
+            print(f"{name:10s} reachable {100 * r['reachable_fraction']:.1f} % of the "
+                  f"{args.grid}x{args.grid} grid, usable {100 * r['usable_fraction']:.1f} %{extra}")
+        fz = rep["fully_reachable_work_z"]
+        print(f"work_z_mm = {rep['work_z_mm']}, bow top z = {rep['bow_top_z_mm']}; the whole band is "
+              f"reachable for work_z in [{fz['z_min_mm']}, {fz['z_max_mm']}] mm, best {fz['best_z_mm']} mm")
+    return 0
+
+
+def _plot_workspace(scene, grid, cond_singular, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .kinematics import plane_status
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    for ax, (label, z) in zip(axes, (("working plane", scene.work_z_mm),
+                                     ("bow top", scene.work_z_mm + scene.h_mm)), strict=True):
+        st = plane_status(scene, z, grid, cond_singular)
+        ok = st["reachable"] & ~st["singular"]
+        cond = np.where(ok, st["cond"], np.nan).reshape(grid, grid)
+        im = ax.imshow(cond.T, origin="lower", cmap="viridis",
+                       extent=(scene.x_min_mm, scene.x_max_mm, scene.y_min_mm, scene.y_max_mm))
+        bad = (~ok).reshape(grid, grid)
+        if bad.any():
+            ax.contourf(st["x"].reshape(grid, grid), st["y"].reshape(grid, grid), bad.astype(float),
+                        levels=[0.5, 1.5], colors="red", alpha=0.5)
+        ax.axhspan(scene.belt_y_min_mm, scene.belt_y_max_mm, fill=False, ls="--", color="w")
+        ax.set(title=f"{label}, z = {z:g} mm ({100 * ok.mean():.1f} % usable)", xlabel="x (mm)",
+               ylabel="y (mm)")
+        fig.colorbar(im, ax=ax, label="Jacobian condition number")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------
+def cmd_joint_report(args) -> int:
+    from .policies import check_policy
+    from .trajectory import events_peaks, limit_report, moves_from_events, random_beats_peaks, read_events_csv
+
+    _x64(args)
+    scene = load_scene(args.scene)
+    _check_points(args.points)
+    if args.top < 0:
+        raise ValueError(f"top must be >= 0, got {args.top}")
+    t0 = time.perf_counter()
+    if args.events:
+        _check_mode(args.mode)
+        moves = moves_from_events(read_events_csv(args.events), scene, args.mode)
+        peaks = events_peaks(moves, scene, args.points)
+        rep, flagged = limit_report(peaks, np.ones(len(moves.kind), bool), moves.beat, moves.slot,
+                                    moves.kind, scene, top=args.top)
+        head = {"source": "events", "events": str(args.events), "mode": args.mode}
+    else:
+        check_policy(args.policy, REPORT_POLICIES)
+        check_order(args.order)
+        if args.beats < 1:
+            raise ValueError(f"beats must be >= 1, got {args.beats}")
+        speed = scene.belt_speed_mm_s if args.speed is None else args.speed
+        peaks, valid, meta = random_beats_peaks(scene, args.beats, args.policy, args.order, speed,
+                                                args.seed, args.points, chunk_size=args.chunk)
+        rep, flagged = limit_report(peaks, valid, meta["beat"], meta["slot"], meta["kind"], scene,
+                                    top=args.top)
+        head = {"source": "random single beats", "beats": args.beats, "policy": args.policy,
+                "order": args.order, "belt_speed_mm_s": speed, "seed": args.seed}
+    wall = time.perf_counter() - t0
+    if args.flagged:
+        flagged.to_csv(args.flagged, index=False, float_format="%.9g")
+    out = {**head, "work_z_mm": scene.work_z_mm, "points_per_move": 5 * max(2, args.points // 5),
+           **rep, "flagged_csv": args.flagged, "wall_s": round(wall, 3)}
+    if args.json:
+        _print_json(out)
+    else:
+        print(_summary_line(rep) + (f"; flagged moves -> {args.flagged}" if args.flagged else ""))
+    return 0
+
+
+# ---------------------------------------------------------------------------------
+def register(sub) -> None:
+    p = sub.add_parser("trajectory", help="joint-space trajectory of an event log (INTERFACES.md section 7)")
+    add_scene_args(p)
+    p.add_argument("--events", required=True, help="event log CSV of `deltasort simulate --events`")
+    p.add_argument("--out", required=True, help="trajectory CSV to write")
+    p.add_argument("--dt", type=float, default=0.001, help="sampling step, s (default 0.001)")
+    p.add_argument("--mode", default="single",
+                   help="mode the log was simulated in: single (every beat starts at start_xy_mm) or "
+                        "continuous (a beat starts where the previous one ended)")
+    p.add_argument("--figure", default=None, help="write a figure (PNG) of one slot's pick and place moves")
+    p.add_argument("--beat", type=int, default=None, help="beat of the figure's slot")
+    p.add_argument("--slot", type=int, default=None, help="slot of the figure")
+    p.add_argument("--points", type=int, default=64, help="samples per move for the peak report (default 64)")
+    p.add_argument("--top", type=int, default=10, help="worst moves listed in --json (default 10)")
+    p.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=cmd_trajectory)
+
+    p = sub.add_parser("workspace", help="reachability of the workspace at the working height and bow top")
+    add_scene_args(p)
+    p.add_argument("--grid", type=int, default=41, help="grid points per side (default 41)")
+    p.add_argument("--cond-singular", type=float, default=100.0,
+                   help="condition number above which a point counts as near-singular (default 100)")
+    p.add_argument("--figure", default=None, help="write a condition-number map (PNG)")
+    p.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_workspace)
+
+    p = sub.add_parser("joint-report",
+                       help="peak joint speed/acceleration per move over a run or random beats; flags moves "
+                            "over the joint limits")
+    add_scene_args(p)
+    p.add_argument("--events", default=None, help="report on this event log (else on random single beats)")
+    p.add_argument("--mode", default="single", help="mode of --events: single or continuous")
+    p.add_argument("--beats", type=int, default=1000, help="random single beats (default 1000)")
+    p.add_argument("--policy", default="greedy", help=f"one of {', '.join(REPORT_POLICIES)}")
+    p.add_argument("--order", default="bottom_to_top", help=f"placement order: {', '.join(ORDERS)}")
+    p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random beats")
+    p.add_argument("--points", type=int, default=64, help="samples per move (default 64)")
+    p.add_argument("--chunk", type=int, default=32, help="beats per jitted chunk (default 32)")
+    p.add_argument("--top", type=int, default=10, help="worst moves listed (default 10)")
+    p.add_argument("--flagged", default=None, help="write every flagged move to this CSV")
+    p.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_joint_report)
+

@@ -1,0 +1,659 @@
+"""Joint-space trajectories of planned moves: the paper's InverseTrajectory and
+OutputTrajectory (Algorithm 1, lines 12-13).
+
+A pick or place move is the engine's bow path (:func:`deltasort_jax.motion.bow_point`)
+travelled with the engine's modified trapezoidal law
+(:func:`deltasort_jax.motion.modified_trapezoid_profile`); nothing of the physics is
+written again here. Composing them with the inverse kinematics gives
+``theta(t) = IK(bow_point(s(t)))``; joint speeds and accelerations are its exact first
+and second time derivatives, by nested forward-mode differentiation (``jax.jvp``) --
+no finite differences.
+
+Moves come from an event log (INTERFACES.md section 3, :func:`moves_from_events`) or
+straight from simulator outputs (:func:`beat_moves`, used by the batched report over
+random beats). Times are those of the log: seconds from the run's start (from the
+beat's start in single mode).
+
+Per move:
+
+* pick: from the previous point (the previous place point of the run, or
+  ``start_xy_mm`` where the robot starts) at ``t_start_s`` to the pick point at
+  ``t_pick_s`` (where the moving item is met);
+* place: from the pick point at ``t_pick_s + pick_dwell_s`` to the slot at ``t_place_s``.
+
+Dwells are not sampled (the robot stands still).
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from .kinematics import Kin, ik, ik_margin, make_kin
+from .motion import (
+    bow_path_length,
+    bow_point,
+    effective_corner_radius,
+    modified_trapezoid_duration,
+    modified_trapezoid_profile,
+)
+from .scene import Params, Scene, make_params
+
+MOVE_KINDS = ("pick", "place")
+TRAJECTORY_COLUMNS = (
+    "beat", "slot", "item", "move", "t_s", "x_mm", "y_mm", "z_mm",
+    "theta1_rad", "theta2_rad", "theta3_rad",
+    "omega1_rad_s", "omega2_rad_s", "omega3_rad_s",
+    "alpha1_rad_s2", "alpha2_rad_s2", "alpha3_rad_s2",
+)
+REQUIRED_EVENT_COLUMNS = (
+    "beat", "slot", "item", "status", "t_start_s", "t_pick_s", "pick_x_mm", "pick_y_mm",
+    "t_place_s", "place_x_mm", "place_y_mm",
+)
+MODES = ("single", "continuous")
+# an event log's move duration must match the motion law to this (float32 logs of long
+# continuous runs carry ~1e-4 s of rounding; a wrong start point costs >= ~10 ms)
+DURATION_TOL_S = 2e-3
+_CHUNK = 8192  # samples per jitted call of the dense sampler
+
+
+def default_dtype():
+    """float64 when JAX runs with x64 enabled, else float32."""
+    return np.float64 if jax.config.jax_enable_x64 else np.float32
+
+
+def motion_params(scene: Scene, dtype: Any = None) -> Params:
+    """Traced motion-law parameters of ``scene`` (h, R, v_max, a_max, dwells, ...)."""
+    return make_params(scene, dtype=default_dtype() if dtype is None else dtype)
+
+
+# ---------------------------------------------------------------------------------
+# one sample of one move
+# ---------------------------------------------------------------------------------
+class JointSample(NamedTuple):
+    """State of the robot at one time of a move.
+
+    Fields:
+        p: (3,) plate centre, mm.
+        theta: (3,) joint angles, rad.
+        omega: (3,) joint speeds d theta / dt, rad/s.
+        alpha: (3,) joint accelerations d^2 theta / dt^2, rad/s^2.
+        reachable: () bool, the IK exists at p.
+        margin: () smallest IK margin of the three arms (< 0 unreachable).
+    """
+
+    p: Any
+    theta: Any
+    omega: Any
+    alpha: Any
+    reachable: Any
+    margin: Any
+
+
+def move_duration_s(path_mm, params: Params):
+    """Duration of a move of bow length ``path_mm`` (the engine's motion law)."""
+    return modified_trapezoid_duration(path_mm, params.v_max_mm_s, params.a_max_mm_s2)
+
+
+def joint_sample(t_rel, start_xy, end_xy, params: Params, work_z_mm, kin: Kin) -> JointSample:
+    """Joint state at time ``t_rel`` (s since the move's start) of one bow move.
+
+    ``theta(t) = IK(bow_point(s(t)))``; ``omega`` and ``alpha`` are its exact time
+    derivatives (nested ``jax.jvp`` through the motion law, the bow geometry and the
+    IK). Pure, vmappable over every argument.
+
+    Args:
+        t_rel: () time since the move's start, s (clipped to [0, duration]).
+        start_xy, end_xy: (2,) start and end of the move in the working plane, mm.
+        params: :class:`Params` (h, R, v_max, a_max).
+        work_z_mm: () height of the working plane, mm.
+        kin: :class:`Kin`.
+    """
+    d = jnp.sqrt(jnp.sum((end_xy - start_xy) ** 2))
+    path = bow_path_length(d, params.h_mm, params.corner_radius_mm)
+    one = jnp.ones_like(t_rel)
+
+    def theta_of_t(t):
+        s = modified_trapezoid_profile(t, path, params.v_max_mm_s, params.a_max_mm_s2)[0]
+        p = bow_point(s, start_xy, end_xy, work_z_mm, params.h_mm, params.corner_radius_mm)
+        theta, ok = ik(p, kin)
+        return theta, (p, ok)
+
+    def theta_and_omega(t):
+        theta, omega, aux = jax.jvp(theta_of_t, (t,), (one,), has_aux=True)
+        return (theta, omega), aux
+
+    (theta, omega), (_, alpha), (p, ok) = jax.jvp(theta_and_omega, (t_rel,), (one,), has_aux=True)
+    return JointSample(p, theta, omega, alpha, ok, jnp.min(ik_margin(p, kin)))
+
+
+# ---------------------------------------------------------------------------------
+# per-move peaks on a fixed number of samples (batched report)
+# ---------------------------------------------------------------------------------
+class MovePeaks(NamedTuple):
+    """Peaks of one move over its samples.
+
+    Fields:
+        duration_s: () move duration.
+        speed: (3,) max |omega_i|, rad/s.
+        accel: (3,) max |alpha_i|, rad/s^2.
+        theta_min, theta_max: (3,) joint angle range, rad.
+        reachable: () bool, every sample reachable.
+        margin: () smallest IK margin over the samples.
+    """
+
+    duration_s: Any
+    speed: Any
+    accel: Any
+    theta_min: Any
+    theta_max: Any
+    reachable: Any
+    margin: Any
+
+
+def time_at_arclength(s_target, path_mm, params: Params, iterations: int = 48):
+    """Time since the move's start at which the motion law reaches arc length
+    ``s_target`` (bisection on the monotone ``s(t)``; 48 halvings of ~0.3 s reach
+    float64 resolution). Pure, vmappable."""
+    duration = move_duration_s(path_mm, params)
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        below = modified_trapezoid_profile(mid, path_mm, params.v_max_mm_s, params.a_max_mm_s2)[0] < s_target
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, iterations, body, (jnp.zeros_like(duration), duration))
+    return 0.5 * (lo + hi)
+
+
+def segment_times(start_xy, end_xy, params: Params):
+    """Times (6,) at which a bow move enters its five segments (up, corner arc,
+    across, corner arc, down) and ends, s since the move's start.
+
+    The segment lengths are those of :func:`deltasort_jax.motion.bow_point` (with
+    :func:`deltasort_jax.motion.effective_corner_radius`).
+    """
+    d = jnp.sqrt(jnp.sum((end_xy - start_xy) ** 2))
+    path = bow_path_length(d, params.h_mm, params.corner_radius_mm)
+    r = effective_corner_radius(d, params.h_mm, params.corner_radius_mm)
+    b1 = params.h_mm - r
+    b2 = b1 + 0.5 * np.pi * r
+    b3 = b2 + d - 2.0 * r
+    b4 = b3 + 0.5 * np.pi * r
+    inner = jax.vmap(lambda s: time_at_arclength(s, path, params))(jnp.stack([b1, b2, b3, b4]))
+    zero = jnp.zeros_like(d)
+    return jnp.concatenate([zero[None], inner, move_duration_s(path, params)[None]]), r
+
+
+def move_peaks(start_xy, end_xy, params: Params, work_z_mm, kin: Kin, n_points: int = 64) -> MovePeaks:
+    """Peak joint speed and acceleration of one move. Pure; vmap over moves.
+
+    The move is sampled on ``5 * max(2, n_points // 5)`` times: the same number in
+    each of its five segments (uniform in time, segment ends included), so the short
+    corner arcs, where the centripetal acceleration ``v^2 / R`` peaks, are always
+    sampled. A move with a sharp corner (effective corner radius 0: ``R = 0`` or
+    ``d = 0``) changes direction at non-zero speed; its acceleration is unbounded and
+    reported as ``inf``.
+    """
+    k = max(2, n_points // 5)
+    tb, r_eff = segment_times(start_xy, end_xy, params)
+    frac = jnp.linspace(0.0, 1.0, k, dtype=tb.dtype)
+    t = (tb[:-1, None] + (tb[1:] - tb[:-1])[:, None] * frac[None, :]).reshape(-1)
+    js = jax.vmap(lambda tt: joint_sample(tt, start_xy, end_xy, params, work_z_mm, kin))(t)
+    accel = jnp.max(jnp.abs(js.alpha), axis=0)
+    return MovePeaks(
+        duration_s=tb[-1],
+        speed=jnp.max(jnp.abs(js.omega), axis=0),
+        accel=jnp.where(r_eff > 0, accel, jnp.inf),
+        theta_min=jnp.min(js.theta, axis=0),
+        theta_max=jnp.max(js.theta, axis=0),
+        reachable=jnp.all(js.reachable),
+        margin=jnp.min(js.margin),
+    )
+
+
+def beat_moves(events, start_xy):
+    """The 2N moves of one simulated beat (simulator outputs, jnp).
+
+    Args:
+        events: :class:`deltasort_jax.simulate.SlotEvents` of one beat, fields (N,)
+            or (N, 2); empty slots hold ``item = -1`` and NaN.
+        start_xy: (2,) where the robot is at the beat's start.
+    Returns:
+        start (2N, 2), end (2N, 2), valid (2N,) bool; moves ordered pick 0, place 0,
+        pick 1, place 1, ...
+    """
+    filled = events.item >= 0
+    n = filled.shape[0]
+    idx = jnp.arange(n)
+    # the last filled slot before each slot (-1: none): the robot is at its place point
+    last = jax.lax.cummax(jnp.where(filled, idx, -1))
+    prev = jnp.concatenate([jnp.array([-1]), last[:-1]])
+    place = jnp.where(filled[:, None], events.place_xy, 0.0)
+    pick = jnp.where(filled[:, None], events.pick_xy, 0.0)
+    start = jnp.where((prev >= 0)[:, None], place[jnp.maximum(prev, 0)], jnp.asarray(start_xy, place.dtype))
+    starts = jnp.stack([start, pick], axis=1).reshape(2 * n, 2)
+    ends = jnp.stack([pick, place], axis=1).reshape(2 * n, 2)
+    valid = jnp.repeat(filled, 2)
+    return starts, ends, valid
+
+
+def _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points):
+    pk = jax.vmap(lambda a, b: move_peaks(a, b, params, work_z_mm, kin, n_points))(starts, ends)
+    zero = lambda x: jnp.where(valid.reshape((-1,) + (1,) * (x.ndim - 1)), x, jnp.zeros_like(x))
+    return pk._replace(
+        duration_s=zero(pk.duration_s), speed=zero(pk.speed), accel=zero(pk.accel),
+        reachable=pk.reachable | ~valid, margin=jnp.where(valid, pk.margin, jnp.inf),
+    )
+
+
+@functools.cache
+def _beat_report_fn(policy: str, n_points: int):
+    """Per-beat function for :func:`deltasort_jax.parallel.batch_apply`: simulate a
+    single beat, then the peaks of its 2N moves."""
+    from .simulate import simulate_beat
+
+    def fn(items_xy, params, work_z_mm, kin):
+        res = simulate_beat(items_xy, params, policy, wait=False)
+        starts, ends, valid = beat_moves(res.events, params.start_xy_mm)
+        return _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points), valid
+
+    return fn
+
+
+@functools.partial(jax.jit, static_argnames=("n_points",))
+def _peaks_jit(starts, ends, valid, params, work_z_mm, kin, n_points):
+    return _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points)
+
+
+# ---------------------------------------------------------------------------------
+# event logs -> moves
+# ---------------------------------------------------------------------------------
+class Moves(NamedTuple):
+    """The moves of an event log (NumPy, M moves, in time order).
+
+    Fields:
+        beat, slot, item: (M,) int.
+        kind: (M,) int, 0 pick, 1 place (:data:`MOVE_KINDS`).
+        t0_s: (M,) start time of the move on the log's clock, s.
+        start_xy, end_xy: (M, 2) mm.
+        duration_s: (M,) duration from the motion law, s.
+    """
+
+    beat: np.ndarray
+    slot: np.ndarray
+    item: np.ndarray
+    kind: np.ndarray
+    t0_s: np.ndarray
+    start_xy: np.ndarray
+    end_xy: np.ndarray
+    duration_s: np.ndarray
+
+
+def read_events_csv(path: str | Path) -> pd.DataFrame:
+    """Read an event log; ``ValueError`` if missing or without the needed columns."""
+    try:
+        df = pd.read_csv(path)
+    except FileNotFoundError as exc:
+        raise ValueError(f"events file not found: {path}") from exc
+    except pd.errors.EmptyDataError as exc:
+        raise ValueError(f"events file {path} is empty") from exc
+    missing = [c for c in REQUIRED_EVENT_COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"events file {path}: missing columns {missing} (INTERFACES.md section 3)")
+    return df
+
+
+def moves_from_events(df: pd.DataFrame, scene: Scene, mode: str = "single") -> Moves:
+    """Turn the ``picked`` rows of an event log into moves, checked against the scene.
+
+    The pick move of a row starts at the previous row's place point in the same
+    beat; the first row of a beat starts at ``start_xy_mm`` (``mode="single"``: every
+    beat starts there) or at the previous beat's last place point
+    (``mode="continuous"``; beat 0 starts at ``start_xy_mm``).
+
+    Raises:
+        ValueError: unknown mode, non-numeric or non-finite fields, times out of order,
+            or a move whose logged duration differs from the scene's motion law by more
+            than :data:`DURATION_TOL_S` (wrong ``--scene`` or ``--mode``), naming the row.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if "status" in df.columns:
+        rows = df[df["status"].astype(str) == "picked"]
+    else:
+        rows = df
+    cols = ["beat", "slot", "item", "t_start_s", "t_pick_s", "pick_x_mm", "pick_y_mm",
+            "t_place_s", "place_x_mm", "place_y_mm"]
+    try:
+        num = rows[cols].apply(pd.to_numeric, errors="raise").to_numpy(dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"events: non-numeric value in the picked rows ({exc})") from exc
+    if len(num) == 0:
+        raise ValueError("events: no picked rows (nothing to sample)")
+    bad = ~np.all(np.isfinite(num), axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"events: picked row {rows.index[i]} has an empty or non-finite field")
+    beat, slot, item, t_start, t_pick, px, py, t_place, qx, qy = num.T
+    pick = np.stack([px, py], axis=1)
+    place = np.stack([qx, qy], axis=1)
+    # time order within each beat, beats in order of first appearance
+    first = pd.Series(beat).map({b: i for i, b in enumerate(dict.fromkeys(beat))}).to_numpy()
+    order = np.lexsort((t_start, first))
+    beat, slot, item, t_start, t_pick, t_place = (a[order] for a in (beat, slot, item, t_start, t_pick, t_place))
+    pick, place = pick[order], place[order]
+    index = rows.index.to_numpy()[order]
+    new_beat = np.r_[True, beat[1:] != beat[:-1]]
+    prev = np.roll(place, 1, axis=0)
+    start_xy = np.asarray(scene.start_xy_mm, dtype=np.float64)
+    if mode == "single":
+        prev[new_beat] = start_xy
+    else:
+        prev[0] = start_xy
+    m = len(beat)
+    params = make_params(scene, dtype=np.float64)
+    d1 = np.hypot(*(pick - prev).T)
+    d2 = np.hypot(*(place - pick).T)
+    dur1 = np.asarray(jax.device_get(_durations(d1, params)), dtype=np.float64)
+    dur2 = np.asarray(jax.device_get(_durations(d2, params)), dtype=np.float64)
+    log1 = t_pick - t_start
+    log2 = t_place - t_pick - scene.pick_dwell_s
+    for name, log, dur in (("pick", log1, dur1), ("place", log2, dur2)):
+        err = np.abs(log - dur)
+        if np.any(err > DURATION_TOL_S):
+            i = int(np.argmax(err > DURATION_TOL_S))
+            raise ValueError(
+                f"events row {index[i]} (beat {int(beat[i])}, slot {int(slot[i])}): the {name} move "
+                f"lasts {log[i]:.6f} s in the log but {dur[i]:.6f} s by the scene's motion law "
+                f"(from {np.round(prev[i] if name == 'pick' else pick[i], 3).tolist()} to "
+                f"{np.round(pick[i] if name == 'pick' else place[i], 3).tolist()} mm); "
+                f"is --scene the log's scene and --mode its mode ({mode} assumed)?"
+            )
+    inter = lambda a, b: np.stack([a, b], axis=1).reshape((2 * m,) + a.shape[1:])
+    return Moves(
+        beat=inter(beat, beat).astype(np.int64),
+        slot=inter(slot, slot).astype(np.int64),
+        item=inter(item, item).astype(np.int64),
+        kind=np.tile([0, 1], m),
+        t0_s=inter(t_start, t_pick + scene.pick_dwell_s),
+        start_xy=inter(prev, pick),
+        end_xy=inter(pick, place),
+        duration_s=inter(dur1, dur2),
+    )
+
+
+@jax.jit
+def _durations(d, params):
+    return move_duration_s(bow_path_length(d, params.h_mm, params.corner_radius_mm), params)
+
+
+# ---------------------------------------------------------------------------------
+# dense sampling -> trajectory table (OutputTrajectory)
+# ---------------------------------------------------------------------------------
+@jax.jit
+def _sample_chunk(t_rel, starts, ends, params, work_z_mm, kin):
+    return jax.vmap(lambda t, a, b: joint_sample(t, a, b, params, work_z_mm, kin))(t_rel, starts, ends)
+
+
+def sample_moves(moves: Moves, scene: Scene, dt_s: float = 0.001) -> pd.DataFrame:
+    """Sample every move every ``dt_s`` (and at its end) -> the trajectory table.
+
+    Returns:
+        DataFrame with :data:`TRAJECTORY_COLUMNS` (INTERFACES.md section 7), one row
+        per sample, moves in time order.
+    Raises:
+        ValueError: bad ``dt_s``, or a sample outside the workspace of the robot
+            (naming the move and the point) -- never a NaN in the table.
+    """
+    if not (np.isfinite(dt_s) and 1e-6 <= dt_s <= 1.0):
+        raise ValueError(f"dt must be in [1e-6, 1] s, got {dt_s}")
+    n_per = np.floor(moves.duration_s / dt_s + 1e-9).astype(np.int64) + 1  # 0, dt, ..., < T
+    has_end = moves.duration_s - (n_per - 1) * dt_s > 1e-9 * max(dt_s, 1.0)
+    counts = n_per + has_end
+    total = int(counts.sum())
+    if total > 50_000_000:
+        raise ValueError(f"dt = {dt_s} s gives {total} samples (> 5e7); use a larger --dt")
+    move_idx = np.repeat(np.arange(len(counts)), counts)
+    offs = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    t_rel = np.minimum(offs * dt_s, moves.duration_s[move_idx])
+    dtype = default_dtype()
+    params = motion_params(scene, dtype)
+    kin = make_kin(scene, dtype)
+    z0 = np.asarray(scene.work_z_mm, dtype)
+    parts = []
+    for lo in range(0, total, _CHUNK):
+        sl = np.arange(lo, lo + _CHUNK).clip(max=total - 1)
+        mi = move_idx[sl]
+        out = _sample_chunk(t_rel[sl].astype(dtype), moves.start_xy[mi].astype(dtype),
+                            moves.end_xy[mi].astype(dtype), params, z0, kin)
+        n = min(_CHUNK, total - lo)
+        parts.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
+    js = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+    bad = ~js.reachable | ~np.all(np.isfinite(js.theta) & np.isfinite(js.omega) & np.isfinite(js.alpha), axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        m = move_idx[i]
+        raise ValueError(
+            f"beat {moves.beat[m]}, slot {moves.slot[m]}, {MOVE_KINDS[moves.kind[m]]} move: the point "
+            f"{np.round(js.p[i], 3).tolist()} mm at t = {moves.t0_s[m] + t_rel[i]:.6f} s is outside the "
+            f"Delta robot's workspace (IK margin {js.margin[i]:.3g}); see `deltasort workspace`"
+        )
+    out = {
+        "beat": moves.beat[move_idx],
+        "slot": moves.slot[move_idx],
+        "item": moves.item[move_idx],
+        "move": np.asarray(MOVE_KINDS)[moves.kind[move_idx]],
+        "t_s": moves.t0_s[move_idx] + t_rel,
+        "x_mm": js.p[:, 0], "y_mm": js.p[:, 1], "z_mm": js.p[:, 2],
+    }
+    for name, arr in (("theta", js.theta), ("omega", js.omega), ("alpha", js.alpha)):
+        unit = {"theta": "rad", "omega": "rad_s", "alpha": "rad_s2"}[name]
+        for j in range(3):
+            out[f"{name}{j + 1}_{unit}"] = arr[:, j].astype(np.float64)
+    return pd.DataFrame(out, columns=list(TRAJECTORY_COLUMNS))
+
+
+def write_trajectory_csv(path: str | Path, df: pd.DataFrame) -> None:
+    df.to_csv(path, index=False, float_format="%.10g")
+
+
+# ---------------------------------------------------------------------------------
+# limit reports
+# ---------------------------------------------------------------------------------
+def check_limits(scene: Scene) -> tuple[float, float]:
+    """The scene's joint limits, validated (> 0)."""
+    v, a = scene.max_joint_speed_rad_s, scene.max_joint_accel_rad_s2
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"max_joint_speed_rad_s must be a finite number > 0, got {v}")
+    if not (np.isfinite(a) and a > 0):
+        raise ValueError(f"max_joint_accel_rad_s2 must be a finite number > 0, got {a}")
+    return float(v), float(a)
+
+
+def _check_points(n_points: int) -> None:
+    if not (isinstance(n_points, int) and 2 <= n_points <= 4096):
+        raise ValueError(f"points must be an integer in [2, 4096], got {n_points}")
+
+
+def events_peaks(moves: Moves, scene: Scene, n_points: int = 64) -> MovePeaks:
+    """Per-move peaks (NumPy, leading axis M) of the moves of an event log."""
+    _check_points(n_points)
+    dtype = default_dtype()
+    m = len(moves.kind)
+    size = 1 << max(int(np.ceil(np.log2(max(m, 1)))), 6)  # pad: few distinct compiles
+    sl = np.arange(size).clip(max=m - 1)
+    out = _peaks_jit(jnp.asarray(moves.start_xy[sl], dtype), jnp.asarray(moves.end_xy[sl], dtype),
+                     jnp.asarray(np.arange(size) < m), motion_params(scene, dtype),
+                     np.asarray(scene.work_z_mm, dtype), make_kin(scene, dtype), n_points)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], out)
+
+
+def random_beats_peaks(scene: Scene, n_beats: int, policy: str = "greedy", order: str = "bottom_to_top",
+                       belt_speed_mm_s: float | None = None, seed: int = 0, n_points: int = 64,
+                       chunk_size: int = 32):
+    """Simulate ``n_beats`` random single beats and the peaks of all their moves.
+
+    One jitted program per chunk of beats (simulate, then vmap over the 2N moves and
+    the ``n_points`` samples of each), sharded over the JAX devices
+    (:func:`deltasort_jax.parallel.batch_apply`).
+
+    Returns:
+        (peaks, valid, meta): :class:`MovePeaks` with leading axes (K, 2N), the (K, 2N)
+        mask of moves that happened, and the arrays beat (K, 2N), slot, kind.
+    """
+    from .layouts import random_beats
+    from .parallel import batch_apply
+    from .policies import check_policy
+
+    check_policy(policy, ("fs", "greedy_nc", "greedy"))
+    _check_points(n_points)
+    if not (isinstance(n_beats, int) and n_beats >= 1):
+        raise ValueError(f"beats must be an integer >= 1, got {n_beats}")
+    dtype = default_dtype()
+    params = make_params(scene, order, belt_speed_mm_s, dtype=dtype)
+    kin = make_kin(scene, dtype)
+    layouts = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, n_beats, dtype=dtype))
+    fn = _beat_report_fn(policy, n_points)
+    peaks, valid = batch_apply(fn, (layouts,), (params, np.asarray(scene.work_z_mm, dtype), kin),
+                               chunk_size=chunk_size)
+    n2 = valid.shape[1]
+    meta = {
+        "beat": np.repeat(np.arange(n_beats), n2).reshape(n_beats, n2),
+        "slot": np.tile(np.repeat(np.arange(n2 // 2), 2), (n_beats, 1)),
+        "kind": np.tile([0, 1], (n_beats, n2 // 2)),
+    }
+    return peaks, valid, meta
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    if x.size == 0:
+        return {}
+    return {"mean": float(x.mean()), "p50": float(np.percentile(x, 50)), "p95": float(np.percentile(x, 95)),
+            "p99": float(np.percentile(x, 99)), "max": float(x.max())}
+
+
+def limit_report(peaks: MovePeaks, valid, beat, slot, kind, scene: Scene, top: int = 10):
+    """Summarise per-move peaks against the scene's joint limits.
+
+    Args:
+        peaks: :class:`MovePeaks` (NumPy), any leading shape; valid/beat/slot/kind alike.
+    Returns:
+        (report dict, flagged DataFrame): the DataFrame lists every move over a limit
+        or unreachable (columns beat, slot, move, duration_s, peak_speed_rad_s,
+        peak_accel_rad_s2, over_speed, over_accel, reachable).
+    """
+    vlim, alim = check_limits(scene)
+    valid = np.asarray(valid, bool)
+    lead = valid.ndim
+    flat = lambda x: np.asarray(x).reshape((valid.size,) + np.asarray(x).shape[lead:])
+    valid = valid.ravel()
+    speed = flat(peaks.speed)[valid]
+    accel = flat(peaks.accel)[valid]
+    reach = flat(peaks.reachable)[valid]
+    dur = flat(peaks.duration_s)[valid]
+    b, s, k = flat(beat)[valid], flat(slot)[valid], flat(kind)[valid]
+    vmax, amax = speed.max(axis=1), accel.max(axis=1)
+    over_v, over_a = vmax > vlim, amax > alim
+    flagged = over_v | over_a | ~reach
+    table = pd.DataFrame({
+        "beat": b, "slot": s, "move": np.asarray(MOVE_KINDS)[k], "duration_s": dur,
+        "peak_speed_rad_s": vmax, "peak_accel_rad_s2": amax,
+        "over_speed": over_v, "over_accel": over_a, "reachable": reach,
+    })
+    worst = np.argsort(-np.maximum(vmax / vlim, amax / alim))[:top]
+    report = {
+        "moves": int(valid.sum()),
+        "limits": {"max_joint_speed_rad_s": vlim, "max_joint_accel_rad_s2": alim},
+        "peak_joint_speed_rad_s": [float(v) for v in speed.max(axis=0)],
+        "peak_joint_accel_rad_s2": [float(a) for a in accel.max(axis=0)],
+        "per_move_peak_speed_rad_s": _stats(vmax),
+        "per_move_peak_accel_rad_s2": _stats(amax),
+        "per_move_peak_by_kind": {
+            name: {"speed_rad_s_max": float(vmax[k == i].max()) if (k == i).any() else None,
+                   "accel_rad_s2_max": float(amax[k == i].max()) if (k == i).any() else None}
+            for i, name in enumerate(MOVE_KINDS)
+        },
+        "moves_over_speed_limit": int(over_v.sum()),
+        "moves_over_accel_limit": int(over_a.sum()),
+        "moves_unreachable": int((~reach).sum()),
+        "moves_flagged": int(flagged.sum()),
+        "flagged_fraction": float(flagged.mean()),
+        "worst_moves": table.iloc[worst].to_dict(orient="records"),
+    }
+    return report, table[flagged].reset_index(drop=True)
+
+
+# ---------------------------------------------------------------------------------
+# figure (plain matplotlib, outside jit)
+# ---------------------------------------------------------------------------------
+def plot_slot(df: pd.DataFrame, scene: Scene, beat: int, slot: int, path: str | Path) -> None:
+    """Figure of the pick and place moves of one slot: the Cartesian path (top view and
+    height along the path) and the joint angles, speeds and accelerations against
+    time, with the scene's joint limits."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sel = df[(df["beat"] == beat) & (df["slot"] == slot)]
+    if sel.empty:
+        have = sorted(set(zip(df["beat"], df["slot"], strict=True)))
+        raise ValueError(f"no samples for beat {beat}, slot {slot}; the trajectory has "
+                         f"{len(have)} (beat, slot) pairs, e.g. {have[:3]}")
+    vlim, alim = check_limits(scene)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
+    ax = axes[0, 0]
+    ax.add_patch(plt.Rectangle((scene.x_min_mm, scene.y_min_mm), scene.x_max_mm - scene.x_min_mm,
+                               scene.y_max_mm - scene.y_min_mm, fill=False, ls=":", color="grey"))
+    ax.axhspan(scene.belt_y_min_mm, scene.belt_y_max_mm, color="tan", alpha=0.3, label="item band")
+    for kind, color in (("pick", "tab:blue"), ("place", "tab:red")):
+        m = sel[sel["move"] == kind]
+        ax.plot(m["x_mm"], m["y_mm"], color=color, label=kind)
+        if len(m):
+            ax.plot(m["x_mm"].iloc[-1], m["y_mm"].iloc[-1], "o", color=color)
+    ax.set(xlabel="x (mm)", ylabel="y (mm)", title=f"beat {beat}, slot {slot}: top view", aspect="equal")
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    for kind, color in (("pick", "tab:blue"), ("place", "tab:red")):
+        m = sel[sel["move"] == kind]
+        if len(m):
+            horiz = np.hypot(m["x_mm"] - m["x_mm"].iloc[0], m["y_mm"] - m["y_mm"].iloc[0])
+            ax.plot(horiz, m["z_mm"], color=color, label=kind)
+    ax.set(xlabel="horizontal distance from the move's start (mm)", ylabel="z (mm)", title="bow path")
+    ax.legend(fontsize=8)
+    panels = [(axes[0, 2], "theta", "rad", "joint angle (rad)", None),
+              (axes[1, 0], "omega", "rad_s", "joint speed (rad/s)", vlim),
+              (axes[1, 1], "alpha", "rad_s2", "joint acceleration (rad/s$^2$)", alim)]
+    colors = ("tab:green", "tab:purple", "tab:orange")
+    for ax, name, unit, label, lim in panels:
+        for kind, ls in (("pick", "-"), ("place", "--")):
+            m = sel[sel["move"] == kind]
+            for j in range(3):
+                ax.plot(m["t_s"], m[f"{name}{j + 1}_{unit}"], ls=ls, color=colors[j],
+                        label=f"joint {j + 1}" if kind == "pick" else None)
+        if lim is not None:
+            for sgn in (1, -1):
+                ax.axhline(sgn * lim, color="k", lw=0.8, ls=":")
+        ax.set(xlabel="t (s)", ylabel=label)
+        ax.legend(fontsize=8)
+    ax = axes[1, 2]
+    for kind, ls in (("pick", "-"), ("place", "--")):
+        m = sel[sel["move"] == kind]
+        speed = np.abs(m[[f"omega{j}_rad_s" for j in (1, 2, 3)]].to_numpy()).max(axis=1) / vlim
+        accel = np.abs(m[[f"alpha{j}_rad_s2" for j in (1, 2, 3)]].to_numpy()).max(axis=1) / alim
+        ax.plot(m["t_s"], speed, ls=ls, color="tab:blue", label="max |omega| / limit" if kind == "pick" else None)
+        ax.plot(m["t_s"], accel, ls=ls, color="tab:red", label="max |alpha| / limit" if kind == "pick" else None)
+    ax.axhline(1.0, color="k", lw=0.8, ls=":")
+    ax.set(xlabel="t (s)", ylabel="fraction of the joint limit", title="solid: pick, dashed: place")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
