@@ -1,0 +1,566 @@
+"""Genetic-algorithm planner (the paper's GES1 / GES2), vectorised over beats.
+
+The paper's third strategy family plans the whole pick order of a beat with a
+genetic algorithm (population 100, 300 iterations, "Numerical examples") and then
+executes it. Here:
+
+* **Encoding.** An individual is a permutation ``perm`` (N,) of the beat's items:
+  ``perm[r]`` is the item to pick at rank ``r``. Slots are filled in the fixed
+  placement order (``params.slots_mm``, Fig. 5), so the permutation is the plan.
+* **Fitness** is the engine's own beat simulation, nothing else:
+  :func:`deltasort_jax.simulate.simulate_beat` with the ``order`` policy and
+  ``priority = rank`` (``rank[perm[r]] = r``): at each slot the first item of the
+  plan that is still available is picked, with the conveyor moving, interception
+  (eq. 9) and lost items included. ``fitness = beat time + miss_penalty_s * misses``
+  (minimised), so a plan that loses an item is penalised, never silently accepted.
+* **Operators** (the paper does not name its operators; MODEL.md, "open"):
+  tournament selection, order crossover (OX1, Davis) or partially mapped crossover
+  (PMX, Goldberg-Lingle), swap and inversion mutation, elitism. All rates and sizes
+  are fields of the frozen, hashable :class:`GAConfig` (static for ``jit``).
+* **Shape** after evosax: :func:`init` / :func:`ask` / :func:`tell` with explicit keys
+  and the small :class:`GAState`; generations run inside ``lax.scan``; one beat is
+  planned by the pure :func:`plan_beat`, which is ``vmap``-ped over beats (and keys)
+  and chunked with ``jax.lax.map(..., batch_size=config.beat_batch)``.
+
+Entry points: :func:`plan_run` (a layout, ``single`` or ``continuous`` mode) and
+:func:`bench_ga` (beats planned per second, beside the NumPy GA of
+:mod:`deltasort_jax.ga_reference`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .simulate import MODES, simulate_beat, simulate_run
+
+CROSSOVERS = ("ox1", "pmx")
+
+
+# ---------------------------------------------------------------------------------
+# configuration (static) and state (traced)
+# ---------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class GAConfig:
+    """Sizes and rates of the GA. Frozen and hashable: a static ``jit`` argument.
+
+    Attributes:
+        pop_size: individuals per generation (paper: 100).
+        generations: offspring generations after the initial population (paper: 300).
+            Fitness evaluations per beat: ``pop_size + generations * (pop_size - elite)``.
+        tournament_size: individuals drawn (with replacement) per tournament; the
+            fittest wins.
+        crossover: ``"ox1"`` (order crossover) or ``"pmx"`` (partially mapped).
+        crossover_rate: probability that a child is a crossover of two parents
+            (otherwise a copy of the first parent).
+        swap_rate: probability that a child gets one swap of two random positions.
+        inversion_rate: probability that a child gets a random segment reversed.
+        elite: best individuals copied unchanged into the next generation (their
+            fitness is carried over, not recomputed).
+        seed_heuristics: seed the initial population with the FS order (identity; items
+            are x-sorted) and the greedy (eq. 11) order; otherwise random, as in the paper.
+        miss_penalty_s: seconds added to the beat time per lost item.
+        beat_batch: beats planned at once (``lax.map`` batch size; bounds memory).
+        unroll: ``lax.scan`` unroll of the simulator's slot loop (speed only).
+    """
+
+    pop_size: int = 100
+    generations: int = 300
+    tournament_size: int = 3
+    crossover: str = "ox1"
+    crossover_rate: float = 0.9
+    swap_rate: float = 0.3
+    inversion_rate: float = 0.3
+    elite: int = 2
+    seed_heuristics: bool = False
+    miss_penalty_s: float = 100.0
+    beat_batch: int = 32
+    unroll: int = 4
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> GAConfig:
+        """Raise ``ValueError`` naming the first bad field and its allowed range."""
+        _int_in("pop_size", self.pop_size, 2, 1_000_000)
+        _int_in("generations", self.generations, 1, 1_000_000)
+        _int_in("tournament_size", self.tournament_size, 1, self.pop_size)
+        if self.crossover not in CROSSOVERS:
+            raise ValueError(f"crossover must be one of {CROSSOVERS}, got {self.crossover!r}")
+        for name in ("crossover_rate", "swap_rate", "inversion_rate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
+        _int_in("elite", self.elite, 0, self.pop_size - 1)
+        if not isinstance(self.seed_heuristics, bool):
+            raise ValueError(f"seed_heuristics must be a bool, got {self.seed_heuristics!r}")
+        v = self.miss_penalty_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"miss_penalty_s must be a finite number >= 0 s, got {v!r}")
+        _int_in("beat_batch", self.beat_batch, 1, 1_000_000)
+        _int_in("unroll", self.unroll, 1, 1000)
+        return self
+
+    @property
+    def evaluations_per_beat(self) -> int:
+        return self.pop_size + self.generations * (self.pop_size - self.elite)
+
+
+def _int_in(name: str, value: Any, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+
+
+class GAState(NamedTuple):
+    """What the generation ``lax.scan`` carries (P = pop_size, N = items per beat).
+
+    Fields:
+        population: (P, N) int32 permutations, sorted by fitness after :func:`tell`.
+        fitness: (P,) fitness of ``population`` (s; +inf before evaluation).
+        best_member: (N,) int32 best permutation seen so far.
+        best_fitness: () its fitness, s.
+        generation: () int32 number of :func:`tell` calls so far.
+    """
+
+    population: Any
+    fitness: Any
+    best_member: Any
+    best_fitness: Any
+    generation: Any
+
+
+class GAResult(NamedTuple):
+    """Plans for the K beats of a layout (N items per beat, G generations).
+
+    Fields:
+        perm: (K, N) item index per pick rank.
+        priority: (K, N) rank of each item (replay with policy ``order``).
+        fitness: (K,) best fitness, s (beat time + miss_penalty_s * misses).
+        beat_time_s: (K,) beat time of the plan replayed by the simulator, s.
+        misses: (K,) items the plan loses.
+        history: (K, G) best-so-far fitness after each generation, s.
+    """
+
+    perm: Any
+    priority: Any
+    fitness: Any
+    beat_time_s: Any
+    misses: Any
+    history: Any
+
+
+# ---------------------------------------------------------------------------------
+# permutation operators (one individual; vmap at the call site)
+# ---------------------------------------------------------------------------------
+def ranks_of(perm):
+    """rank[perm[r]] = r: the ``priority`` array of the ``order`` policy. (N,) int32."""
+    n = perm.shape[-1]
+    return jnp.zeros(n, jnp.int32).at[perm].set(jnp.arange(n, dtype=jnp.int32))
+
+
+def _cut_points(key, n: int):
+    """Two positions a <= b, uniform in [0, n)."""
+    ab = jax.random.randint(key, (2,), 0, n)
+    return jnp.min(ab), jnp.max(ab)
+
+
+def ox1(key, p1, p2, cuts=None):
+    """Order crossover (OX1, Davis 1985).
+
+    The child keeps ``p1[a..b]`` in place; the other positions, from ``b + 1`` on
+    (wrapping), take the genes of ``p2`` read from ``b + 1`` on (wrapping) that are not
+    in the kept segment, in that order.
+
+    Args:
+        key: PRNG key (the cut points).
+        p1, p2: (N,) permutations.
+        cuts: optional (a, b), 0 <= a <= b < N, instead of random cut points.
+    Returns:
+        (N,) permutation.
+    """
+    n = p1.shape[0]
+    a, b = _cut_points(key, n) if cuts is None else cuts
+    pos = jnp.arange(n)
+    in_seg = (pos >= a) & (pos <= b)
+    gene_kept = jnp.zeros(n, bool).at[p1].set(in_seg)
+    order = (b + 1 + pos) % n  # positions from b + 1, wrapping
+    p2r = p2[order]
+    take = ~gene_kept[p2r]
+    slot = jnp.cumsum(take) - 1  # rank among the genes taken from p2
+    taken = jnp.zeros(n, p1.dtype).at[jnp.where(take, slot, n)].set(p2r, mode="drop")
+    # the first N - L positions of `order` are exactly those outside [a, b]
+    vals = jnp.where(pos < n - (b - a + 1), taken, p1[order])
+    return jnp.zeros(n, p1.dtype).at[order].set(vals)
+
+
+def pmx(key, p1, p2, cuts=None):
+    """Partially mapped crossover (PMX, Goldberg & Lingle 1985).
+
+    The child keeps ``p1[a..b]``; every other position ``i`` takes ``g = p2[i]``,
+    mapped through the segment while it collides (``g <- p2[pos_in_p1(g)]`` while
+    ``g`` is in ``p1[a..b]``). The chains are followed by pointer doubling.
+
+    Args / Returns: as :func:`ox1`.
+    """
+    n = p1.shape[0]
+    a, b = _cut_points(key, n) if cuts is None else cuts
+    pos = jnp.arange(n)
+    in_seg = (pos >= a) & (pos <= b)
+    pos1 = ranks_of(p1)  # position of each gene in p1
+    gene_in_seg = in_seg[pos1]
+    step = jnp.where(gene_in_seg, p2[pos1], pos)  # one mapping step; fixed outside
+    for _ in range(max(1, math.ceil(math.log2(n)))):  # step^(2^k), chains are < N long
+        step = step[step]
+    return jnp.where(in_seg, p1, step[p2]).astype(p1.dtype)
+
+
+def swap_mutation(key, perm):
+    """Swap the genes at two random positions (possibly the same one)."""
+    n = perm.shape[0]
+    i, j = jax.random.randint(key, (2,), 0, n)
+    return perm.at[i].set(perm[j]).at[j].set(perm[i])
+
+
+def inversion_mutation(key, perm, cuts=None):
+    """Reverse the segment ``perm[a..b]`` between two random positions."""
+    n = perm.shape[0]
+    a, b = _cut_points(key, n) if cuts is None else cuts
+    pos = jnp.arange(n)
+    src = jnp.where((pos >= a) & (pos <= b), a + b - pos, pos)
+    return perm[src]
+
+
+CROSSOVER_FNS = {"ox1": ox1, "pmx": pmx}
+
+
+def tournament(key, fitness, n_winners: int, size: int):
+    """``n_winners`` tournament winners (indices), each the fittest of ``size`` draws."""
+    idx = jax.random.randint(key, (n_winners, size), 0, fitness.shape[0])
+    return jnp.take_along_axis(idx, jnp.argmin(fitness[idx], axis=1)[:, None], axis=1)[:, 0]
+
+
+# ---------------------------------------------------------------------------------
+# init / ask / tell (evosax shape)
+# ---------------------------------------------------------------------------------
+def init(key, n_items: int, config: GAConfig, seeds=None, dtype=jnp.float32) -> GAState:
+    """Initial state: ``pop_size`` random permutations, the first rows replaced by
+    ``seeds`` (S, N) if given. Fitness (``dtype``) is +inf until :func:`tell`."""
+    pop = jax.vmap(lambda k: jax.random.permutation(k, n_items))(jax.random.split(key, config.pop_size))
+    pop = pop.astype(jnp.int32)
+    if seeds is not None:
+        pop = pop.at[: seeds.shape[0]].set(seeds.astype(jnp.int32))
+    return GAState(
+        population=pop,
+        fitness=jnp.full(config.pop_size, jnp.inf, dtype),
+        best_member=pop[0],
+        best_fitness=jnp.array(jnp.inf, dtype),
+        generation=jnp.array(0, jnp.int32),
+    )
+
+
+def ask(key, state: GAState, config: GAConfig):
+    """The next population (P, N): the ``elite`` best of ``state`` (rows 0 .. elite-1,
+    unchanged) and ``P - elite`` children (tournament, crossover, swap, inversion).
+
+    ``state`` must come from :func:`tell` (population sorted by fitness).
+    """
+    pop = state.population
+    n_child = config.pop_size - config.elite
+    k_sel, k_cx, k_do, k_sw, k_inv = jax.random.split(key, 5)
+    winners = tournament(k_sel, state.fitness, 2 * n_child, config.tournament_size)
+    p1, p2 = pop[winners[:n_child]], pop[winners[n_child:]]
+    do = jax.random.uniform(k_do, (3, n_child))
+    cross = jax.vmap(CROSSOVER_FNS[config.crossover])(jax.random.split(k_cx, n_child), p1, p2)
+    child = jnp.where((do[0] < config.crossover_rate)[:, None], cross, p1)
+    swapped = jax.vmap(swap_mutation)(jax.random.split(k_sw, n_child), child)
+    child = jnp.where((do[1] < config.swap_rate)[:, None], swapped, child)
+    inverted = jax.vmap(inversion_mutation)(jax.random.split(k_inv, n_child), child)
+    child = jnp.where((do[2] < config.inversion_rate)[:, None], inverted, child)
+    return jnp.concatenate([pop[: config.elite], child], axis=0)
+
+
+def tell(population, fitness, state: GAState, config: GAConfig) -> GAState:
+    """Take the evaluated population: sort it by fitness (NaN -> +inf, stable) and
+    update the best member seen so far."""
+    fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
+    order = jnp.argsort(fitness, stable=True)
+    pop, fit = population[order], fitness[order]
+    better = fit[0] < state.best_fitness
+    return GAState(
+        population=pop,
+        fitness=fit,
+        best_member=jnp.where(better, pop[0], state.best_member),
+        best_fitness=jnp.where(better, fit[0], state.best_fitness).astype(fit.dtype),
+        generation=state.generation + 1,
+    )
+
+
+# ---------------------------------------------------------------------------------
+# fitness and planning of one beat
+# ---------------------------------------------------------------------------------
+def plan_fitness(perm, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None):
+    """Fitness of one plan: the simulated beat time plus ``miss_penalty_s`` per lost item.
+
+    Args:
+        perm: (N,) item index per pick rank.
+        items_xy: (N, 2) items at t = 0 of the run's clock, mm.
+    Returns:
+        () fitness in s (the params' float dtype).
+    """
+    res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks_of(perm),
+                        unroll=config.unroll)
+    return res.beat_time_s + config.miss_penalty_s * res.misses.astype(res.beat_time_s.dtype)
+
+
+def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None):
+    """(2, N) seed plans: the FS order (identity: items are numbered by x ascending)
+    and the greedy (eq. 11) pick sequence, its lost items appended by index."""
+    n = items_xy.shape[0]
+    res = simulate_beat(items_xy, params, "greedy", t0, robot_xy)
+    item = res.events.item  # (N,) per slot, -1 where the slot stayed empty
+    rank = jnp.arange(n, 2 * n)  # items never picked go after all picked ones
+    rank = rank.at[jnp.where(item >= 0, item, n)].set(jnp.arange(n), mode="drop")
+    return jnp.stack([jnp.arange(n), jnp.argsort(rank)]).astype(jnp.int32)
+
+
+def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None):
+    """Plan one beat with the GA. Pure; ``config`` static; vmap it over beats / keys.
+
+    Args:
+        key: PRNG key.
+        items_xy: (N, 2) item positions at t = 0 of the run's clock, mm.
+        params: :class:`deltasort_jax.scene.Params` (unbatched).
+        config: :class:`GAConfig`.
+        t0: () when the beat starts, s.
+        robot_xy: (2,) robot position at t0 (default ``params.start_xy_mm``).
+    Returns:
+        perm (N,) int32 item index per pick rank, best_fitness () s, and
+        history (generations,) best-so-far fitness after each generation, s.
+    """
+    n = items_xy.shape[0]
+    k_init, k_gen = jax.random.split(key)
+    fitness_of = jax.vmap(lambda perm: plan_fitness(perm, items_xy, params, config, t0, robot_xy))
+    seeds = heuristic_seeds(items_xy, params, t0, robot_xy) if config.seed_heuristics else None
+    state = init(k_init, n, config, seeds, params.belt_speed_mm_s.dtype)
+    state = tell(state.population, fitness_of(state.population), state, config)
+    elite = config.elite
+
+    def generation(state, k):
+        pop = ask(k, state, config)
+        # the elites are unchanged: carry their fitness, evaluate the children only
+        fit = jnp.concatenate([state.fitness[:elite], fitness_of(pop[elite:])])
+        state = tell(pop, fit, state, config)
+        return state, state.best_fitness
+
+    state, history = jax.lax.scan(generation, state, jax.random.split(k_gen, config.generations))
+    return state.best_member, state.best_fitness, history
+
+
+# ---------------------------------------------------------------------------------
+# a whole layout
+# ---------------------------------------------------------------------------------
+def check_config(config) -> GAConfig:
+    if config is None:
+        return GAConfig()
+    if not isinstance(config, GAConfig):
+        raise ValueError(f"config must be a GAConfig, got {type(config).__name__}")
+    return config.validate()
+
+
+@functools.partial(jax.jit, static_argnames=("config", "mode"))
+def _plan_run(key, layout_xy, params, config: GAConfig, mode: str) -> GAResult:
+    k = layout_xy.shape[0]
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(k))
+    if mode == "single":
+        perm, fit, hist = jax.lax.map(
+            lambda a: plan_beat(a[0], a[1], params, config), (keys, layout_xy),
+            batch_size=min(config.beat_batch, k),
+        )
+        pri = jax.vmap(ranks_of)(perm)
+        res = simulate_run(layout_xy, params, "order", "single", pri, unroll=config.unroll)
+        return GAResult(perm, pri, fit, res.beat_time_s, res.misses, hist)
+
+    # continuous: each beat planned once at its start (t0 = previous beat's end, robot
+    # where it ended), then executed; one clock for the stream (Table 4).
+    def one_beat(carry, inp):
+        t, robot = carry
+        kb, xy = inp
+        perm, fit, hist = plan_beat(kb, xy, params, config, t0=t, robot_xy=robot)
+        pri = ranks_of(perm)
+        res = simulate_beat(xy, params, "order", t, robot, priority=pri, unroll=config.unroll)
+        return (res.t_end_s, res.robot_xy), GAResult(perm, pri, fit, res.beat_time_s, res.misses, hist)
+
+    dtype = params.belt_speed_mm_s.dtype
+    init_carry = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype))
+    _, out = jax.lax.scan(one_beat, init_carry, (keys, layout_xy))
+    return out
+
+
+def plan_run(key, layout_xy, params, config: GAConfig = GAConfig(), mode: str = "single") -> GAResult:
+    """Plan every beat of a layout with the GA and replay the plans.
+
+    Args:
+        key: PRNG key; beat k uses ``fold_in(key, k)``.
+        layout_xy: (K, N, 2) items of K beats at t = 0, mm (x ascending per beat).
+        params: :class:`deltasort_jax.scene.Params` (unbatched); its dtype is used.
+        config: :class:`GAConfig` (``None`` = defaults).
+        mode: ``single`` -- beats independent, each from t = 0 at ``start_xy_mm``,
+            planned in parallel; ``continuous`` -- a ``lax.scan`` over beats, each
+            planned at its start (t0 = previous beat's end, robot at its end point).
+    Returns:
+        :class:`GAResult`; ``beat_time_s`` and ``misses`` come from replaying
+        ``priority`` with the ``order`` policy (equal to what the GA reported).
+    """
+    config = check_config(config)
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    shape = np.shape(layout_xy)
+    n_slots = np.shape(params.slots_mm)[0]
+    if len(shape) != 3 or shape[2] != 2 or shape[0] < 1:
+        raise ValueError(f"layout_xy must have shape (beats >= 1, items_per_beat, 2), got {shape}")
+    if shape[1] != n_slots:
+        raise ValueError(f"items per beat ({shape[1]}) must equal the number of slots ({n_slots})")
+    if np.ndim(params.belt_speed_mm_s) != 0:
+        raise ValueError("params must be unbatched (scalar fields); vmap plan_run to sweep them")
+    dtype = params.belt_speed_mm_s.dtype
+    return _plan_run(key, jnp.asarray(layout_xy, dtype), params, config, mode)
+
+
+# ---------------------------------------------------------------------------------
+# the static-belt optimum (a lower bound for every planner at speed 0)
+# ---------------------------------------------------------------------------------
+def static_assignment_bound(layout_xy, params) -> np.ndarray:
+    """Exact best beat time of each beat on a static belt (speed 0), by linear assignment.
+
+    With the belt at rest the robot starts the pick for slot ``i`` at slot ``i - 1``
+    (``start_xy`` for ``i = 0``) whichever item it takes, so a plan's beat time is the
+    sum of ``C[i, j] = T(B_{i-1} -> A_j) + pick_dwell + T(A_j -> B_i) + place_dwell``
+    over its (slot, item) pairs, and the optimum is a linear assignment problem
+    (``scipy.optimize.linear_sum_assignment``). Move durations are the engine's
+    (:func:`deltasort_jax.motion.move_duration`), in float64.
+
+    Args:
+        layout_xy: (K, N, 2) items, mm.
+        params: :class:`deltasort_jax.scene.Params` (its belt speed is ignored).
+    Returns:
+        (K,) optimal beat times, s (float64).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    from .motion import move_duration
+
+    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
+    layout = np.asarray(layout_xy, dtype=np.float64)
+    slots = p.slots_mm
+    prev = np.concatenate([p.start_xy_mm[None, :], slots[:-1]], axis=0)  # B_{i-1}
+    d_pick = np.linalg.norm(prev[None, :, None, :] - layout[:, None, :, :], axis=-1)  # (K, slot, item)
+    d_place = np.linalg.norm(slots[None, :, None, :] - layout[:, None, :, :], axis=-1)
+    with jax.enable_x64(True):
+        cost = np.asarray(move_duration(jnp.asarray(d_pick, jnp.float64), p)
+                          + move_duration(jnp.asarray(d_place, jnp.float64), p), dtype=np.float64)
+    cost = cost + float(p.pick_dwell_s) + float(p.place_dwell_s)
+    out = np.empty(layout.shape[0])
+    for k in range(layout.shape[0]):
+        rows, cols = linear_sum_assignment(cost[k])
+        out[k] = cost[k][rows, cols].sum()
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# benchmark
+# ---------------------------------------------------------------------------------
+def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, order: str = "bottom_to_top",
+             speed: float = 7.0, numpy_beats: int = 2, numpy_vectorized: bool = True) -> dict:
+    """Beats planned per second by the JAX GA, beside the NumPy GA on the same beats.
+
+    Everything runs in this call on the same random single beats (``seed``): the JAX
+    GA on ``batch`` beats (after compilation; float32), the latency of planning one
+    beat (compiled separately), and :mod:`deltasort_jax.ga_reference` with the same
+    population, generations and operators on the first ``numpy_beats`` of them
+    (float64; the straightforward one-simulation-per-child form, and with
+    ``numpy_vectorized`` also the population-vectorised NumPy form).
+
+    Returns:
+        dict: ``policy`` "ga", ``batch``, ``devices``, ``pop_size``, ``generations``,
+        ``compile_s``, ``beats_per_s``, ``seconds_per_beat`` (batch wall time / batch),
+        ``single_beat_latency_s``, ``numpy_beats_per_s``, ``numpy_seconds_per_beat``,
+        ``ratio`` (= beats_per_s / numpy_beats_per_s), ``mean_beat_time_s`` (JAX GA),
+        ``numpy_mean_beat_time_s`` and ``jax_mean_beat_time_s_common`` (both on the
+        common beats), ``fs_mean_beat_time_s``, ``greedy_mean_beat_time_s``,
+        ``gain_pct`` (P of Table 2: (BT_FS - BT_GA) / BT_FS * 100), misses, and, with
+        ``numpy_vectorized``, ``numpy_vectorized_seconds_per_beat`` and
+        ``ratio_vs_numpy_vectorized``.
+    """
+    from . import ga_reference
+    from .layouts import random_beats
+    from .scene import make_params
+    from .simulate import simulate_run_jit
+
+    config = check_config(config)
+    _int_in("batch", batch, 1, 10_000_000)
+    _int_in("numpy_beats", numpy_beats, 0, batch)
+    params = make_params(scene, order, speed, dtype=np.float32)
+    layouts = random_beats(jax.random.PRNGKey(seed), scene, batch, dtype=jnp.float32)
+    key = jax.random.PRNGKey(seed)
+    out: dict[str, Any] = {
+        "policy": "ga", "order": order, "belt_speed_mm_s": speed, "batch": batch,
+        "devices": len(jax.devices()), "platform": jax.devices()[0].platform, "dtype": "float32",
+        "pop_size": config.pop_size, "generations": config.generations, "crossover": config.crossover,
+        "evaluations_per_beat": config.evaluations_per_beat, "beat_batch": config.beat_batch,
+    }
+
+    t0 = time.perf_counter()
+    compiled = _plan_run.lower(key, layouts, params, config=config, mode="single").compile()
+    out["compile_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = compiled(key, layouts, params)
+    jax.block_until_ready(res)
+    wall = time.perf_counter() - t0
+    out["beats_per_s"] = batch / wall
+    out["seconds_per_beat"] = wall / batch
+    out["mean_beat_time_s"] = float(np.mean(res.beat_time_s))
+    out["misses"] = int(np.sum(res.misses))
+
+    one = _plan_run.lower(key, layouts[:1], params, config=config, mode="single").compile()
+    jax.block_until_ready(one(key, layouts[:1], params))  # warm
+    lat = []
+    for i in range(2):
+        t0 = time.perf_counter()
+        jax.block_until_ready(one(jax.random.fold_in(key, 1 + i), layouts[:1], params))
+        lat.append(time.perf_counter() - t0)
+    out["single_beat_latency_s"] = min(lat)
+
+    fs = simulate_run_jit(layouts, params, policy="fs").beat_time_s
+    greedy = simulate_run_jit(layouts, params, policy="greedy").beat_time_s
+    out["fs_mean_beat_time_s"] = float(np.mean(fs))
+    out["greedy_mean_beat_time_s"] = float(np.mean(greedy))
+    out["gain_pct"] = (out["fs_mean_beat_time_s"] - out["mean_beat_time_s"]) / out["fs_mean_beat_time_s"] * 100
+
+    if numpy_beats:
+        common = np.asarray(layouts[:numpy_beats], dtype=np.float64)
+        t0 = time.perf_counter()
+        ref = ga_reference.plan_beats(seed, common, params, config)
+        t_np = time.perf_counter() - t0
+        out["numpy_beats"] = numpy_beats
+        out["numpy_beats_per_s"] = numpy_beats / t_np
+        out["numpy_seconds_per_beat"] = t_np / numpy_beats
+        out["ratio"] = out["beats_per_s"] / out["numpy_beats_per_s"]
+        out["numpy_mean_beat_time_s"] = float(np.mean(ref["beat_time_s"]))
+        out["jax_mean_beat_time_s_common"] = float(np.mean(res.beat_time_s[:numpy_beats]))
+        out["fs_mean_beat_time_s_common"] = float(np.mean(fs[:numpy_beats]))
+        if numpy_vectorized:
+            t0 = time.perf_counter()
+            vec = ga_reference.plan_beats(seed, common, params, config, vectorized=True)
+            t_vec = time.perf_counter() - t0
+            out["numpy_vectorized_seconds_per_beat"] = t_vec / numpy_beats
+            out["numpy_vectorized_mean_beat_time_s"] = float(np.mean(vec["beat_time_s"]))
+            out["ratio_vs_numpy_vectorized"] = out["beats_per_s"] * t_vec / numpy_beats
+    out["paper_st_ges1_s"] = 21.26
+    return out
