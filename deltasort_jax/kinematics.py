@@ -48,8 +48,10 @@ import numpy as np
 from .scene import Scene
 
 PHI_RAD = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
-# A configuration with condition number above this is reported as near-singular: a
-# Cartesian speed then needs joint speeds this many times more unequal than it.
+# A reachable configuration is reported as near-singular when its Jacobian condition
+# number or its speed amplification (see :func:`point_status`) exceeds this: some
+# Cartesian direction then needs joint speeds 100 times those of the best direction,
+# or 100 times those of an elbow moving with the plate.
 COND_SINGULAR = 100.0
 
 
@@ -233,17 +235,24 @@ def point_status(p, kin: Kin, cond_singular: float = COND_SINGULAR):
     """IK and its quality at one point.
 
     Returns:
-        dict of theta (3,), reachable (), singular () (reachable but condition number
-        above ``cond_singular``), cond (), margin (3,) (see :func:`ik_margin`).
+        dict of theta (3,) rad; reachable () bool; cond () the Jacobian's condition
+        number (large near a parallel singularity); amplification () ``L ||J^-1||_2``,
+        the largest joint speed times the active arm length per unit plate speed
+        (1: the elbow moves as fast as the plate; large near a serial singularity, also
+        where all three arms are stretched at once and the condition number stays
+        small); singular () reachable but ``cond`` or ``amplification`` above
+        ``cond_singular``; margin (3,) (see :func:`ik_margin`).
     """
     theta, reach = ik(p, kin)
-    cond = condition_number(p, theta, kin)
-    cond = jnp.where(reach, cond, jnp.inf)
+    sv = singular_values(inverse_jacobian(p, theta, kin))
+    cond = jnp.where(reach & (sv[-1] > 0), sv[0] / jnp.where(sv[-1] > 0, sv[-1], 1.0), jnp.inf)
+    amp = jnp.where(reach, kin.active_arm_mm * sv[0], jnp.inf)
     return dict(
         theta=theta,
         reachable=reach,
-        singular=reach & ~(cond <= cond_singular),
+        singular=reach & ~((cond <= cond_singular) & (amp <= cond_singular)),
         cond=cond,
+        amplification=amp,
         margin=ik_margin(p, kin),
     )
 
@@ -277,7 +286,8 @@ def check_points(points, scene: Scene, cond_singular: float = COND_SINGULAR, wha
         i = int(np.argmax(st["singular"]))
         raise ValueError(
             f"{what} {i} = {np.round(pts[i], 3).tolist()} mm is near a singular configuration "
-            f"(Jacobian condition number {st['cond'][i]:.3g} > {cond_singular})"
+            f"(Jacobian condition number {st['cond'][i]:.3g}, speed amplification "
+            f"{st['amplification'][i]:.3g}; limit {cond_singular})"
         )
     return np.asarray(st["theta"])
 
@@ -321,6 +331,8 @@ def _plane_summary(st, n: int) -> dict[str, Any]:
         out["theta_max_rad"] = float(th.max())
         out["cond_min"] = float(st["cond"][ok].min())
         out["cond_max"] = float(st["cond"][ok].max())
+        out["amplification_min"] = float(st["amplification"][ok].min())
+        out["amplification_max"] = float(st["amplification"][ok].max())
         out["min_arm_margin"] = float(st["margin"][ok].min())
     bad = ~ok
     if bad.any():
@@ -335,6 +347,24 @@ def _plane_summary(st, n: int) -> dict[str, Any]:
     else:
         out["unreachable_region"] = None
     return out
+
+
+def _band_status(z, gx, gy, levels, kin, cond_singular):
+    """Whether every grid point of the planes ``z + levels`` is usable, and the largest
+    inverse-Jacobian norm (rad/mm) among them."""
+
+    def one(x, y, dz):
+        p = jnp.stack([x, y, z + dz])
+        st = point_status(p, kin, cond_singular)
+        jn = singular_values(inverse_jacobian(p, st["theta"], kin))[0]
+        good = st["reachable"] & ~st["singular"]
+        return good, jnp.where(good, jn, jnp.inf)
+
+    good, jn = jax.vmap(lambda dz: jax.vmap(lambda x, y: one(x, y, dz))(gx, gy))(levels)
+    return jnp.all(good), jnp.max(jn)
+
+
+_band_scan = jax.jit(jax.vmap(_band_status, in_axes=(0, None, None, None, None, None)))
 
 
 def z_range_fully_reachable(scene: Scene, n: int = 41, z_lo: float = -1200.0, z_hi: float = -300.0,
@@ -353,22 +383,9 @@ def z_range_fully_reachable(scene: Scene, n: int = 41, z_lo: float = -1200.0, z_
     gx, gy = _grid(scene, n)
     levels = np.linspace(0.0, scene.h_mm, 5)
     kin = make_kin(scene)
-
-    @jax.jit
-    def band(z):
-        def one(x, y, dz):
-            p = jnp.stack([x, y, z + dz])
-            st = point_status(p, kin, cond_singular)
-            jn = singular_values(inverse_jacobian(p, st["theta"], kin))[0]
-            good = st["reachable"] & ~st["singular"]
-            return good, jnp.where(good, jn, jnp.inf)
-
-        good, jn = jax.vmap(lambda dz: jax.vmap(lambda x, y: one(x, y, dz))(gx, gy))(jnp.asarray(levels))
-        return jnp.all(good), jnp.max(jn)
-
-    res = [jax.device_get(band(float(z))) for z in zs]
-    full = np.array([bool(r[0]) for r in res])
-    norm = np.array([float(r[1]) for r in res])
+    full, norm = jax.device_get(_band_scan(jnp.asarray(zs), jnp.asarray(gx), jnp.asarray(gy),
+                                           jnp.asarray(levels), kin, float(cond_singular)))
+    full, norm = np.asarray(full), np.asarray(norm)
     if not full.any():
         return {"z_min_mm": None, "z_max_mm": None, "best_z_mm": None}
     best = int(np.argmin(np.where(full, norm, np.inf)))

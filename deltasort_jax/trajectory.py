@@ -61,6 +61,8 @@ MODES = ("single", "continuous")
 # continuous runs carry ~1e-4 s of rounding; a wrong start point costs >= ~10 ms)
 DURATION_TOL_S = 2e-3
 _CHUNK = 8192  # samples per jitted call of the dense sampler
+_PEAK_CHUNK = 256  # moves per jitted call of the peak report
+_INSIDE = 1e-5  # fraction of a segment's duration by which its end samples stay inside it
 
 
 def default_dtype():
@@ -196,7 +198,8 @@ def move_peaks(start_xy, end_xy, params: Params, work_z_mm, kin: Kin, n_points: 
     """Peak joint speed and acceleration of one move. Pure; vmap over moves.
 
     The move is sampled on ``5 * max(2, n_points // 5)`` times: the same number in
-    each of its five segments (uniform in time, segment ends included), so the short
+    each of its five segments (uniform in time, from just after the segment's start to
+    just before its end), so the short
     corner arcs, where the centripetal acceleration ``v^2 / R`` peaks, are always
     sampled. A move with a sharp corner (effective corner radius 0: ``R = 0`` or
     ``d = 0``) changes direction at non-zero speed; its acceleration is unbounded and
@@ -204,7 +207,10 @@ def move_peaks(start_xy, end_xy, params: Params, work_z_mm, kin: Kin, n_points: 
     """
     k = max(2, n_points // 5)
     tb, r_eff = segment_times(start_xy, end_xy, params)
-    frac = jnp.linspace(0.0, 1.0, k, dtype=tb.dtype)
+    # the acceleration jumps where an arc begins or ends (the curvature does): sample
+    # each segment just inside its ends, so both one-sided values are seen, whatever
+    # side of the jump the rounding of a boundary time would fall on
+    frac = jnp.linspace(_INSIDE, 1.0 - _INSIDE, k, dtype=tb.dtype)
     t = (tb[:-1, None] + (tb[1:] - tb[:-1])[:, None] * frac[None, :]).reshape(-1)
     js = jax.vmap(lambda tt: joint_sample(tt, start_xy, end_xy, params, work_z_mm, kin))(t)
     accel = jnp.max(jnp.abs(js.alpha), axis=0)
@@ -484,16 +490,24 @@ def _check_points(n_points: int) -> None:
 
 
 def events_peaks(moves: Moves, scene: Scene, n_points: int = 64) -> MovePeaks:
-    """Per-move peaks (NumPy, leading axis M) of the moves of an event log."""
+    """Per-move peaks (NumPy, leading axis M) of the moves of an event log.
+
+    Evaluated in equal chunks of :data:`_PEAK_CHUNK` moves (the last one padded), so
+    every log compiles the same program once per ``n_points``.
+    """
     _check_points(n_points)
     dtype = default_dtype()
     m = len(moves.kind)
-    size = 1 << max(int(np.ceil(np.log2(max(m, 1)))), 6)  # pad: few distinct compiles
-    sl = np.arange(size).clip(max=m - 1)
-    out = _peaks_jit(jnp.asarray(moves.start_xy[sl], dtype), jnp.asarray(moves.end_xy[sl], dtype),
-                     jnp.asarray(np.arange(size) < m), motion_params(scene, dtype),
-                     np.asarray(scene.work_z_mm, dtype), make_kin(scene, dtype), n_points)
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], out)
+    params, kin = motion_params(scene, dtype), make_kin(scene, dtype)
+    z0 = np.asarray(scene.work_z_mm, dtype)
+    parts = []
+    for lo in range(0, m, _PEAK_CHUNK):
+        sl = np.arange(lo, lo + _PEAK_CHUNK).clip(max=m - 1)
+        out = _peaks_jit(jnp.asarray(moves.start_xy[sl], dtype), jnp.asarray(moves.end_xy[sl], dtype),
+                         jnp.asarray(np.arange(lo, lo + _PEAK_CHUNK) < m), params, z0, kin, n_points)
+        n = min(_PEAK_CHUNK, m - lo)
+        parts.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *parts)
 
 
 def random_beats_peaks(scene: Scene, n_beats: int, policy: str = "greedy", order: str = "bottom_to_top",
