@@ -101,19 +101,33 @@ def solve_intercept(robot_xy, item_xy, p: RefParams) -> float:
     """eq. 9 by bracketing: tau with tau = T(S(|(x - v tau, y) - P|)), to 1e-12 s.
 
     ``F(tau) = tau - T(S(d(tau)))`` is negative at 0 (every move climbs 2h > 0) and
-    grows without bound for the belt speeds a scene allows, so a bracket is found by
-    doubling. The item moves on an unbounded belt here: whether the pick point lies
-    in the workspace is decided by the caller.
+    increasing. Since ``|d'(tau)| <= v``, ``dS/dd <= 1`` and ``dT/dS`` is largest at the
+    shortest path 2h, ``T(S(d(tau)))`` is Lipschitz with ``L = v max(1/v_max,
+    1/sqrt(k a_max 2h))``, so the root lies in ``[g0 / (1 + L), g0 / (1 - L)]`` with
+    ``g0 = T(S(d(0)))``; the bracket is checked, and widened by doubling if ever needed.
+    The item moves on an unbounded belt here: whether the pick point lies in the
+    workspace is decided by the caller.
     """
+    px, py = float(robot_xy[0]), float(robot_xy[1])
     x, y = float(item_xy[0]), float(item_xy[1])
-    v = p.belt_speed_mm_s
+    v, h, r = p.belt_speed_mm_s, p.h_mm, p.corner_radius_mm
+    v_max, a_max = p.v_max_mm_s, p.a_max_mm_s2
+    dy2 = (y - py) ** 2
 
     def f(tau: float) -> float:
-        return tau - bow_move_time(robot_xy, (x - v * tau, y), p)
+        d = math.sqrt((x - v * tau - px) ** 2 + dy2)
+        return tau - move_time(bow_length(d, h, r), v_max, a_max)
 
-    lo, hi = 0.0, max(2.0 * bow_move_time(robot_xy, (x, y), p), 1e-3)
+    g0 = -f(0.0)
+    if v == 0.0:
+        return g0
+    lip = v * max(1.0 / v_max, 1.0 / math.sqrt(K_MT * a_max * 2.0 * h))
+    lo, hi = g0 / (1.0 + lip), (g0 / (1.0 - lip) if lip < 1.0 else 2.0 * g0)
+    lo, hi = lo * (1.0 - 1e-9), hi * (1.0 + 1e-9)
+    if f(lo) > 0.0:  # pragma: no cover - the bound above makes this impossible
+        lo = 0.0
     for _ in range(200):
-        if f(hi) > 0.0:
+        if f(hi) >= 0.0:
             break
         lo, hi = hi, 2.0 * hi
     else:  # pragma: no cover - only for belt speeds outside the validated range
