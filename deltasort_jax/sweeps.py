@@ -1,0 +1,418 @@
+"""Long, resumable, sharded sweeps over layouts x belt speeds x placement orders.
+
+The experiments (Tables 2-4, the matching speed) are all batches of one of two
+programs: a single-beat simulation, or a continuous run of K beats, each for one
+static policy. Everything else that varies -- the layout seed, the belt speed, the
+placement order (slot coordinates), lambda -- is a *batched traced input*, so one
+compiled program per (policy, mode, K, chunk shape) serves every table.
+
+Guarantees of :func:`run_chunked` / :func:`run_sweep`:
+
+* **Chunked, bounded memory.** The batch is cut into chunks of ``chunk_size``
+  examples (the last one padded, so there is one compile). Layouts are drawn per
+  chunk from their seeds, so memory stays O(chunk) for the simulation and O(n)
+  scalars for the results, whatever the sample size.
+* **Sharded.** Each chunk goes through :func:`deltasort_jax.parallel.batch_apply`,
+  which shards its batch axis over a 1-D mesh of all JAX devices (CPU host devices
+  here, GPUs elsewhere). Results do not depend on the device count (tested).
+* **Resumable, never losing finished work.** Every finished chunk is written to
+  ``<cache_dir>/<name>-<hash>/chunk_00012.npz`` atomically (a temporary file in the
+  same directory, then ``os.replace``). The hash covers the sweep's configuration,
+  its input arrays (seeds, speeds, ...) and the source of the simulator modules, so a
+  changed model never reuses stale chunks. A killed sweep, rerun, loads the finished
+  chunks and computes only the missing ones; its results are bit-identical to an
+  uninterrupted run (tested by a real SIGKILL).
+
+Layouts: example ``i`` with seed ``s_i`` uses ``random_beats(PRNGKey(s_i), scene, K,
+stream)`` -- the layout ``deltasort simulate --seed s_i --beats K`` draws -- so any
+row of any table can be replayed with the ``simulate`` command.
+
+Cluster use: with ``DELTASORT_DISTRIBUTED=1`` the experiment commands call
+``jax.distributed.initialize()`` first (coordinator, process count and id from the
+usual ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``
+environment or the cluster's auto-detection), and only process 0 writes files.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import importlib.util
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# Modules whose source defines the numbers a sweep produces (part of the cache key).
+_SOURCE_MODULES = (
+    "deltasort_jax.scene", "deltasort_jax.motion", "deltasort_jax.policies",
+    "deltasort_jax.simulate", "deltasort_jax.layouts", "deltasort_jax.sweeps",
+)
+CACHE_FORMAT = 1
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+# ---------------------------------------------------------------------------------
+# distributed switch, file writing
+# ---------------------------------------------------------------------------------
+def maybe_init_distributed() -> bool:
+    """Call ``jax.distributed.initialize()`` if ``DELTASORT_DISTRIBUTED=1``.
+
+    Must run before any JAX computation. Returns True if it initialised.
+    """
+    if os.environ.get("DELTASORT_DISTRIBUTED", "0") not in ("1", "true", "yes"):
+        return False
+    import jax
+
+    jax.distributed.initialize()
+    return True
+
+
+def is_writer() -> bool:
+    """True on the process that writes files (process 0; always True on one host)."""
+    import jax
+
+    try:
+        return jax.process_index() == 0
+    except Exception:  # backend not usable: a single process
+        return True
+
+
+def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
+    """Write ``path`` via a temporary file in the same directory and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give the usual permissions
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write a text file atomically (complete old or complete new content, never half)."""
+    _atomic_write(Path(path), lambda fh: fh.write(text), mode="w")
+
+
+def atomic_write_csv(path: str | Path, df, float_format: str = "%.6g") -> None:
+    """Write a DataFrame as CSV atomically."""
+    atomic_write_text(path, df.to_csv(index=False, float_format=float_format, lineterminator="\n"))
+
+
+def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:
+    _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays))
+
+
+# ---------------------------------------------------------------------------------
+# cache keys
+# ---------------------------------------------------------------------------------
+@functools.cache
+def source_hash(extra_modules: tuple[str, ...] = ()) -> str:
+    """sha256 of the source files of the simulator modules (and ``extra_modules``)."""
+    h = hashlib.sha256()
+    for name in _SOURCE_MODULES + tuple(extra_modules):
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            h.update(f"{name}:absent".encode())
+            continue
+        h.update(name.encode())
+        h.update(Path(spec.origin).read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(name: str, config: dict, arrays: dict[str, np.ndarray] | None = None,
+              extra_modules: tuple[str, ...] = ()) -> str:
+    """Hex digest of a sweep's configuration, input arrays and simulator source."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"name": name, "format": CACHE_FORMAT, "config": config},
+                        sort_keys=True, default=str).encode())
+    for key in sorted(arrays or {}):
+        a = np.ascontiguousarray(arrays[key])
+        h.update(f"{key}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(source_hash(tuple(extra_modules)).encode())
+    return h.hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------
+# the chunked, resumable loop
+# ---------------------------------------------------------------------------------
+def _progress_bar(total: int, desc: str, progress: bool, unit: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=not progress, file=sys.stderr,
+                dynamic_ncols=True, leave=False)
+
+
+def run_chunked(
+    name: str,
+    n: int,
+    chunk_size: int,
+    compute: Callable[[int, int], dict[str, np.ndarray]],
+    *,
+    config: dict | None = None,
+    key_arrays: dict[str, np.ndarray] | None = None,
+    cache_dir: str | Path | None = None,
+    progress: bool = False,
+    unit: str = "ex",
+    extra_modules: tuple[str, ...] = (),
+    timings: list | None = None,
+) -> dict[str, np.ndarray]:
+    """Run ``compute(lo, hi)`` over chunks ``[k C, (k+1) C)`` of ``range(n)``, resumably.
+
+    Args:
+        name: sweep name (the cache folder's prefix).
+        n: number of examples.
+        chunk_size: examples per chunk C (fixes the chunk boundaries; part of the key).
+        compute: ``compute(lo, hi) -> {field: array with leading axis hi - lo}``.
+        config: JSON-serialisable description of everything else the results depend
+            on (scene, policy, dtype, ...); hashed into the cache key.
+        key_arrays: input arrays (seeds, speeds, ...) hashed into the cache key.
+        cache_dir: where chunk folders live; ``None`` disables caching.
+        progress: show a tqdm bar on stderr.
+        timings: if a list, ``(lo, hi, wall_s)`` of every chunk computed (not loaded)
+            in this call is appended to it.
+    Returns:
+        ``{field: array (n, ...)}``, the chunks concatenated in order.
+    """
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"n must be an integer >= 1, got {n}")
+    if not (isinstance(chunk_size, (int, np.integer)) and chunk_size >= 1):
+        raise ValueError(f"chunk_size must be an integer >= 1, got {chunk_size}")
+    n, chunk_size = int(n), int(chunk_size)
+    n_chunks = -(-n // chunk_size)
+    folder = None
+    if cache_dir is not None:
+        full_config = {"n": n, "chunk_size": chunk_size, **(config or {})}
+        key = cache_key(name, full_config, key_arrays, extra_modules)
+        folder = Path(cache_dir) / f"{name}-{key}"
+        if is_writer():
+            folder.mkdir(parents=True, exist_ok=True)
+            ignore = Path(cache_dir) / ".gitignore"
+            if not ignore.exists():
+                atomic_write_text(ignore, "*\n")
+            meta = folder / "meta.json"
+            if not meta.exists():
+                atomic_write_text(meta, json.dumps({"name": name, "config": full_config},
+                                                   indent=1, sort_keys=True, default=str))
+    parts: list[dict[str, np.ndarray] | None] = [None] * n_chunks
+    bar = _progress_bar(n, name, progress, unit)
+    try:
+        for k in range(n_chunks):
+            lo, hi = k * chunk_size, min((k + 1) * chunk_size, n)
+            path = folder / f"chunk_{k:05d}.npz" if folder is not None else None
+            if path is not None and path.exists():
+                try:
+                    with np.load(path) as z:
+                        part = {f: z[f] for f in z.files if not f.startswith("__")}
+                        ok = int(z["__lo"]) == lo and int(z["__hi"]) == hi
+                except Exception:  # unreadable: recompute it
+                    ok = False
+                if ok:
+                    parts[k] = part
+                    bar.update(hi - lo)
+                    continue
+            t0 = time.perf_counter()
+            part = {f: np.asarray(v) for f, v in compute(lo, hi).items()}
+            wall = time.perf_counter() - t0
+            for f, v in part.items():
+                if v.shape[:1] != (hi - lo,):
+                    raise ValueError(f"compute({lo}, {hi}) returned {f} with shape {v.shape}")
+            if timings is not None:
+                timings.append((lo, hi, wall))
+            if path is not None and is_writer():
+                atomic_savez(path, __lo=np.int64(lo), __hi=np.int64(hi), **part)
+            parts[k] = part
+            bar.update(hi - lo)
+    finally:
+        bar.close()
+    fields = parts[0].keys()
+    return {f: np.concatenate([p[f] for p in parts], axis=0) for f in fields}
+
+
+def run_sweep(
+    name: str,
+    fn: Callable,
+    make_batch: Callable[[np.ndarray], tuple],
+    shared: tuple,
+    n: int,
+    *,
+    chunk_size: int,
+    devices: int | None = None,
+    **kwargs: Any,
+) -> dict[str, np.ndarray]:
+    """A :func:`run_chunked` sweep of a per-example JAX function, sharded.
+
+    Args:
+        fn: per-example function ``fn(*example, *shared) -> {field: array}``; pass the
+            same object every time (see :func:`run_kernel`) so it compiles once.
+        make_batch: ``make_batch(idx (C,) int) -> tuple`` of batched inputs for the
+            examples ``idx`` (e.g. layouts drawn from their seeds).
+        shared: unbatched inputs (replicated on every device).
+        n: number of examples.
+        chunk_size: examples per chunk; every chunk is padded to the same length
+            (a multiple of the device count) so the program compiles once.
+        devices: devices to shard over (default: all).
+        **kwargs: passed to :func:`run_chunked` (config, key_arrays, cache_dir, ...).
+    """
+    from .parallel import batch_apply, chunk_plan, get_devices
+
+    n_dev = len(get_devices(devices))
+    width = chunk_plan(chunk_size, chunk_size, n_dev)
+
+    def compute(lo: int, hi: int) -> dict[str, np.ndarray]:
+        idx = np.arange(lo, lo + width).clip(max=hi - 1)  # pad with the chunk's last example
+        out = batch_apply(fn, make_batch(idx), shared, chunk_size=width, devices=devices)
+        return {f: np.asarray(v)[: hi - lo] for f, v in out.items()}
+
+    return run_chunked(name, n, chunk_size, compute, **kwargs)
+
+
+# ---------------------------------------------------------------------------------
+# layouts from seeds, the two simulation kernels
+# ---------------------------------------------------------------------------------
+def beats_for_seeds(seeds, scene, n_beats: int, stream: bool, dtype=np.float32) -> np.ndarray:
+    """Layouts (B, n_beats, N, 2) with ``out[i] == random_beats(PRNGKey(seeds[i]), ...)``.
+
+    Drawn eagerly (op by op, no fusion), so the coordinates are bit-identical to those
+    the ``simulate`` command draws for the same seed.
+    """
+    import jax
+
+    from .layouts import random_beats
+
+    seeds = np.asarray(seeds)
+    keys = jax.vmap(jax.random.PRNGKey)(seeds.astype(np.int32))
+    out = jax.vmap(lambda k: random_beats(k, scene, n_beats, stream, dtype))(keys)
+    return np.asarray(out)
+
+
+@functools.cache
+def run_kernel(policy: str, mode: str) -> Callable:
+    """Per-example function for :func:`run_sweep` (cached: one object per policy, mode).
+
+    ``fn(layout (K, N, 2), speed (), slots (N, 2), lam (), params) -> dict``: the
+    layout simulated with ``params`` whose belt speed, slots and lambda are replaced by
+    the batched values. Outputs: ``single`` -- ``beat_time_s`` (K,), ``misses`` (K,),
+    ``strokes_mm`` (K,); ``continuous`` -- ``total_time_s`` () (end of the last
+    beat), ``missed_items`` (), ``mean_beat_time_s`` (), ``first_miss_beat`` ()
+    (-1 if none).
+    """
+    import jax.numpy as jnp
+
+    from .simulate import simulate_run
+
+    def fn(layout, speed, slots, lam, params):
+        dt = params.belt_speed_mm_s.dtype
+        p = params._replace(belt_speed_mm_s=speed.astype(dt), slots_mm=slots.astype(dt),
+                            lam=lam.astype(dt))
+        res = simulate_run(layout, p, policy, mode)
+        if mode == "single":
+            return {"beat_time_s": res.beat_time_s, "misses": res.misses.astype(jnp.int32),
+                    "strokes_mm": res.strokes_mm}
+        missed = res.misses > 0
+        return {
+            "total_time_s": res.t_end_s[-1],
+            "missed_items": jnp.sum(res.misses).astype(jnp.int32),
+            "mean_beat_time_s": jnp.mean(res.beat_time_s),
+            "first_miss_beat": jnp.where(missed.any(), jnp.argmax(missed), -1).astype(jnp.int32),
+        }
+
+    fn.__name__ = f"run_kernel_{policy}_{mode}"
+    return fn
+
+
+class Design:
+    """Rows of a simulation sweep: one (seed, belt speed, order, lambda) per example.
+
+    Arrays are (n,). ``order_idx`` indexes :data:`deltasort_jax.scene.ORDERS`.
+    """
+
+    def __init__(self, seeds, speeds, order_idx, lams):
+        arrays = [np.asarray(a) for a in (seeds, speeds, order_idx, lams)]
+        n = max(a.size for a in arrays)
+        self.seeds, self.speeds, self.order_idx, self.lams = (
+            np.broadcast_to(a, (n,)).copy() for a in arrays
+        )
+        self.seeds = self.seeds.astype(np.int64)
+        self.speeds = self.speeds.astype(np.float64)
+        self.order_idx = self.order_idx.astype(np.int64)
+        self.lams = self.lams.astype(np.float64)
+
+    def __len__(self) -> int:
+        return int(self.seeds.size)
+
+    def key_arrays(self) -> dict[str, np.ndarray]:
+        return {"seeds": self.seeds, "speeds": self.speeds, "order_idx": self.order_idx,
+                "lams": self.lams}
+
+
+def check_seed(seed: int, name: str = "seed") -> int:
+    """Seeds are non-negative int32 (a layout seed is ``seed + i``)."""
+    if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**31 - 2**24):
+        raise ValueError(f"{name} must be an integer in [0, {2**31 - 2**24}), got {seed!r}")
+    return int(seed)
+
+
+def simulate_design(
+    name: str,
+    scene,
+    policy: str,
+    mode: str,
+    n_beats: int,
+    design: Design,
+    *,
+    chunk_size: int,
+    dtype=np.float32,
+    cache_dir: str | Path | None = None,
+    progress: bool = False,
+    devices: int | None = None,
+    timings: list | None = None,
+) -> dict[str, np.ndarray]:
+    """Simulate every row of ``design`` with one static policy; resumable and sharded.
+
+    Args:
+        scene: :class:`deltasort_jax.scene.Scene` (everything but the batched fields).
+        policy: ``fs``, ``greedy_nc`` or ``greedy``.
+        mode: ``single`` (K independent beats per row) or ``continuous`` (one stream).
+        n_beats: K, beats per row's layout (``stream=True`` in continuous mode).
+        design: the rows.
+    Returns:
+        The outputs of :func:`run_kernel`, each with a leading axis ``len(design)``.
+    """
+    from .scene import ORDERS, check_belt_speed, make_params
+
+    check_belt_speed(design.speeds, scene)
+    params = make_params(scene, ORDERS[0], float(design.speeds[0]), dtype=dtype)
+    slots = np.stack([scene.slots(o) for o in ORDERS]).astype(dtype)
+    stream = mode == "continuous"
+    fn = run_kernel(policy, mode)
+
+    def make_batch(idx):
+        layouts = beats_for_seeds(design.seeds[idx], scene, n_beats, stream, dtype)
+        return (layouts, design.speeds[idx].astype(dtype), slots[design.order_idx[idx]],
+                design.lams[idx].astype(dtype))
+
+    config = {"scene": scene.to_dict(), "policy": policy, "mode": mode, "n_beats": n_beats,
+              "dtype": np.dtype(dtype).name}
+    return run_sweep(name, fn, make_batch, (params,), len(design), chunk_size=chunk_size,
+                     devices=devices, config=config, key_arrays=design.key_arrays(),
+                     cache_dir=cache_dir, progress=progress,
+                     unit="beat" if mode == "single" else "run", timings=timings)
