@@ -125,7 +125,8 @@ def cmd_workspace(args) -> int:
             extra = ""
             if r.get("cond_max") is not None:
                 extra = (f", theta in [{np.degrees(r['theta_min_rad']):.1f}, {np.degrees(r['theta_max_rad']):.1f}]"
-                         f" deg, condition number in [{r['cond_min']:.2f}, {r['cond_max']:.2f}]")
+                         f" deg, condition number in [{r['cond_min']:.2f}, {r['cond_max']:.2f}], speed "
+                         f"amplification in [{r['amplification_min']:.2f}, {r['amplification_max']:.2f}]")
             print(f"{name:10s} reachable {100 * r['reachable_fraction']:.1f} % of the "
                   f"{args.grid}x{args.grid} grid, usable {100 * r['usable_fraction']:.1f} %{extra}")
         fz = rep["fully_reachable_work_z"]

@@ -550,7 +550,8 @@ def random_beats_peaks(scene: Scene, n_beats: int, policy: str = "greedy", order
 def _stats(x: np.ndarray) -> dict[str, float]:
     if x.size == 0:
         return {}
-    return {"mean": float(x.mean()), "p50": float(np.percentile(x, 50)), "p95": float(np.percentile(x, 95)),
+    return {"min": float(x.min()), "mean": float(x.mean()), "p50": float(np.percentile(x, 50)),
+            "p95": float(np.percentile(x, 95)),
             "p99": float(np.percentile(x, 99)), "max": float(x.max())}
 
 
