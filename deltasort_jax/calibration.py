@@ -1,0 +1,662 @@
+"""Search the paper's open scene parameters for the scene closest to Tables 2 and 3.
+
+The paper leaves open (MODEL.md): a_max, the corner radius R, the dwells, the start
+point O, the box (position, rows x cols, pitch, the two numberings of Fig. 5) and
+where the belt and its item band lie. Every one of them is a traced
+:class:`~deltasort_jax.scene.Params` field (the slots are a traced (N, 2) array), so
+a batch of candidate scenes runs through the same two compiled single-beat programs
+(FS and GRS) as one vmapped batch.
+
+**Search space** (physically plausible bounds; the box is above the belt, in +y --
+its mirror image in y is statistically the same scene):
+
+==========================  =================================================
+a_max                       2 g .. 15 g (log-uniform), g = 9806.65 mm/s^2
+corner radius R             0 .. h (= 150 mm)
+pick / place dwell          0 .. 0.1 s each
+start point O               anywhere in the 800 x 800 mm workspace
+belt (350 mm wide)          lower edge y in [-400, 50 - H] mm (H: box height)
+item band margin            0 .. 50 mm from each belt edge
+box grid rows x cols        3x20, 4x15, 5x12, 6x10, 10x6, 12x5, 15x4, 20x3
+pitch x / y                 20 .. 80 mm (box at most 800 mm wide, 450 mm tall)
+box position                inside the workspace, gap 0 .. (free space) above
+                            the belt edge, any x
+numbering (Fig. 5)          by rows (rows along x, stacked in y) or by columns
+                            (progressing along x, the belt direction); order 1
+                            from the belt side / far side (rows) or from the
+                            downstream / upstream end (columns); raster or
+                            serpentine; order 2 = order 1's lines reversed
+==========================  =================================================
+
+lambda stays at the scene's value (100): in single beats f of eq. 12 is 0 for
+almost every decision (see :mod:`deltasort_jax.lambda_search`).
+
+**Objective**: weighted squared error over 12 numbers -- Table 2's mean beat time
+(sigma 0.25 s, about the standard error of a 10-beat mean) and SD (sigma 0.15 s) of
+FS1, GRS1, FS2, GRS2 at 7 mm/s, and Table 3's change of the mean beat time from 6
+to 8.5 mm/s (sigma 0.05 s) -- all on the same random beats for every candidate
+(common random numbers). **Search**: uniform random candidates (the default scene
+included), then cross-entropy refinement (a diagonal Gaussian fitted to the elite
+in the normalised parameter cube, categorical choices resampled from the elite),
+fixed seed; the top candidates are re-scored on fresh, larger samples.
+**Reachability**: on a static belt the exact assignment optimum
+(:func:`deltasort_jax.bounds.static_optimum`) bounds every planner's gain over FS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from .bounds import _assign, _bar, _static_costs, fs_beats, single_beats
+from .scene import ORDERS, Scene, load_scene, make_params
+
+G_MM_S2 = 9806.65
+GRIDS = ((3, 20), (4, 15), (5, 12), (6, 10), (10, 6), (12, 5), (15, 4), (20, 3))
+MAJORS = ("rows", "columns")
+FILLS = ("raster", "serpentine")
+# continuous parameters, each from a unit coordinate u in [0, 1]
+CONT = ("a_max", "radius", "pick_dwell", "place_dwell", "start_x", "start_y", "belt", "margin", "gap",
+        "pitch_x", "pitch_y", "box_x")
+BOUNDS_TEXT = {
+    "a_max_mm_s2": "2 g .. 15 g (log-uniform)", "corner_radius_mm": "0 .. h", "pick_dwell_s": "0 .. 0.1 s",
+    "place_dwell_s": "0 .. 0.1 s", "start_xy_mm": "workspace", "belt_lower_edge_mm": "-400 .. 50 - H",
+    "item_margin_mm": "0 .. 50", "box_pitch_mm": "20 .. 80 (box <= 800 x 450 mm)",
+    "box_gap_mm": "0 .. free space above the belt", "grid": "rows x cols = 60 (8 shapes)",
+    "numbering": "rows / columns x from near/far (downstream/upstream) x raster/serpentine",
+}
+BELT_WIDTH_MM = 350.0
+SPEEDS = (6.0, 7.0, 8.5)  # Table 3's ends and Table 2's speed
+STRATS = ("FS1", "GRS1", "FS2", "GRS2")
+SIGMA = {"mean": 0.25, "sd": 0.15, "delta": 0.05}
+
+
+def paper_targets():
+    """Table 2 means / SDs at 7 mm/s and Table 3's 6 -> 8.5 mm/s change, per strategy."""
+    import pandas as pd
+
+    data = Path(__file__).with_name("data")
+    t2 = pd.read_csv(data / "table2.csv").set_index("beat")
+    t3 = pd.read_csv(data / "table3.csv")
+    out = {}
+    for s in STRATS:
+        g = t3[t3["strategy"] == s].set_index("v_conveyor_mm_s")["mean_beat_time_s"]
+        out[s] = {"mean": float(t2.loc["mean", f"BT_{s}_s"]), "sd": float(t2.loc["sd", f"BT_{s}_s"]),
+                  "delta": float(g.loc[8.5] - g.loc[6.0])}
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# candidates: unit cube + categorical choices -> physical parameters -> Params
+# ---------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Candidates:
+    """A batch of C candidate scenes.
+
+    Attributes:
+        u: (C, len(CONT)) unit coordinates of the continuous parameters.
+        grid, major, flip, fill: (C,) int categorical choices (indices into GRIDS,
+            MAJORS, {0: order 1 from the belt side / downstream, 1: from the far side
+            / upstream}, FILLS).
+    """
+
+    u: np.ndarray
+    grid: np.ndarray
+    major: np.ndarray
+    flip: np.ndarray
+    fill: np.ndarray
+
+    def __len__(self):
+        return len(self.grid)
+
+    def take(self, idx):
+        return Candidates(self.u[idx], self.grid[idx], self.major[idx], self.flip[idx], self.fill[idx])
+
+    @staticmethod
+    def concat(parts):
+        return Candidates(*(np.concatenate([getattr(p, f.name) for p in parts])
+                            for f in dataclasses.fields(Candidates)))
+
+
+def random_candidates(rng, n: int) -> Candidates:
+    return Candidates(rng.random((n, len(CONT))), rng.integers(0, len(GRIDS), n),
+                      rng.integers(0, 2, n), rng.integers(0, 2, n), rng.integers(0, 2, n))
+
+
+def decode(c: Candidates, h_mm: float = 150.0) -> dict:
+    """Physical parameters (each (C,) or (C, 2)) of the candidates, within the bounds."""
+    u = {k: c.u[:, i] for i, k in enumerate(CONT)}
+    rows = np.array([GRIDS[g][0] for g in c.grid], float)
+    cols = np.array([GRIDS[g][1] for g in c.grid], float)
+    a_max = np.exp(np.log(2 * G_MM_S2) + u["a_max"] * (np.log(15 * G_MM_S2) - np.log(2 * G_MM_S2)))
+    px = 20.0 + u["pitch_x"] * (np.minimum(80.0, 800.0 / cols) - 20.0)
+    py = 20.0 + u["pitch_y"] * (np.minimum(80.0, 450.0 / rows) - 20.0)
+    box_w, box_h = cols * px, rows * py
+    belt_lo = -400.0 + u["belt"] * (50.0 - box_h + 400.0)
+    margin = 50.0 * u["margin"]
+    gap = u["gap"] * (400.0 - (belt_lo + BELT_WIDTH_MM) - box_h)
+    cy = belt_lo + BELT_WIDTH_MM + gap + box_h / 2
+    cx = -400.0 + box_w / 2 + u["box_x"] * (800.0 - box_w)
+    return {
+        "a_max_mm_s2": a_max, "corner_radius_mm": h_mm * u["radius"],
+        "pick_dwell_s": 0.1 * u["pick_dwell"], "place_dwell_s": 0.1 * u["place_dwell"],
+        "start_xy_mm": np.stack([-400 + 800 * u["start_x"], -400 + 800 * u["start_y"]], 1),
+        "belt_lower_edge_mm": belt_lo, "item_band_mm": np.stack([belt_lo + margin, belt_lo + BELT_WIDTH_MM - margin], 1),
+        "box_center_xy_mm": np.stack([cx, cy], 1), "box_rows": rows.astype(int), "box_cols": cols.astype(int),
+        "box_pitch_x_mm": px, "box_pitch_y_mm": py, "box_gap_mm": gap,
+        "numbering": np.array([MAJORS[m] for m in c.major]), "flip": c.flip.copy(),
+        "box_fill": np.array([FILLS[f] for f in c.fill]),
+    }
+
+
+def encode_scene(scene: Scene) -> Candidates:
+    """The unit coordinates of a scene of the search space (the default ``paper`` one).
+
+    Raises ``ValueError`` if the scene lies outside the space (explicit slots, a grid
+    that is not listed, the box not above the belt, ...).
+    """
+    if scene.slots_override_mm:
+        raise ValueError("scenes with explicit slots_mm are outside the search space")
+    g = GRIDS.index((scene.box_rows, scene.box_cols)) if (scene.box_rows, scene.box_cols) in GRIDS else None
+    if g is None:
+        raise ValueError(f"grid {scene.box_rows} x {scene.box_cols} is not one of {GRIDS}")
+    rows, cols = GRIDS[g]
+    px, py = scene.box_pitch_x_mm, scene.box_pitch_y_mm
+    box_w, box_h = cols * px, rows * py
+    band_lo, band_hi = scene.belt_y_min_mm, scene.belt_y_max_mm
+    margin = (BELT_WIDTH_MM - (band_hi - band_lo)) / 2
+    belt_lo = band_lo - margin
+    cx, cy = scene.box_center_xy_mm
+    gap = (cy - box_h / 2) - (belt_lo + BELT_WIDTH_MM)
+    lin = lambda v, lo, hi: (v - lo) / (hi - lo) if hi > lo else 0.0
+    u = {
+        "a_max": lin(math.log(scene.a_max_mm_s2), math.log(2 * G_MM_S2), math.log(15 * G_MM_S2)),
+        "radius": scene.corner_radius_mm / scene.h_mm,
+        "pick_dwell": scene.pick_dwell_s / 0.1, "place_dwell": scene.place_dwell_s / 0.1,
+        "start_x": (scene.start_xy_mm[0] + 400) / 800, "start_y": (scene.start_xy_mm[1] + 400) / 800,
+        "belt": lin(belt_lo, -400.0, 50.0 - box_h), "margin": margin / 50.0,
+        "gap": lin(gap, 0.0, 400.0 - (belt_lo + BELT_WIDTH_MM) - box_h),
+        "pitch_x": lin(px, 20.0, min(80.0, 800.0 / cols)), "pitch_y": lin(py, 20.0, min(80.0, 450.0 / rows)),
+        "box_x": lin(cx, -400 + box_w / 2, 400 - box_w / 2),
+    }
+    vec = np.array([[u[k] for k in CONT]])
+    if np.any(vec < -1e-9) or np.any(vec > 1 + 1e-9):
+        bad = CONT[int(np.argmax((vec < -1e-9) | (vec > 1 + 1e-9)))]
+        raise ValueError(f"scene parameter {bad!r} lies outside the search space")
+    return Candidates(np.clip(vec, 0, 1), np.array([g]), np.array([0]), np.array([0]),
+                      np.array([FILLS.index(scene.box_fill)]))
+
+
+@functools.cache
+def slot_pattern(rows: int, cols: int, major: str, flip: int, fill: str, order: str) -> np.ndarray:
+    """(60, 2) slot offsets in pitch units from the box centre, in fill order.
+
+    ``rows``: lines are the rows (along x, stacked in y; the box is above the belt, so
+    row 0 is the one nearest the belt); ``columns``: lines are the columns (along y,
+    side by side in x; column 0 is the most downstream, smallest x). Order 1
+    (``bottom_to_top``) starts at line 0, or at the last line if ``flip``; order 2
+    (``top_to_bottom``) visits the lines in reverse. Within a line slots go in +x
+    (rows) or +y (columns), alternating line by line for ``serpentine``. With
+    ``rows``, ``flip = 0`` this is :func:`deltasort_jax.scene.box_slots`.
+    """
+    xs = np.arange(cols) - (cols - 1) / 2.0
+    ys = np.arange(rows) - (rows - 1) / 2.0
+    lines, along = (ys, xs) if major == "rows" else (xs, ys)
+    if flip:
+        lines = lines[::-1]
+    if order == "top_to_bottom":
+        lines = lines[::-1]
+    out = []
+    for r, line in enumerate(lines):
+        run = along[::-1] if (fill == "serpentine" and r % 2 == 1) else along
+        out.extend(((a, line) if major == "rows" else (line, a)) for a in run)
+    arr = np.asarray(out)
+    arr.flags.writeable = False  # cached
+    return arr
+
+
+def candidate_slots(phys: dict, i: int, order: str) -> np.ndarray:
+    """(60, 2) slot coordinates of candidate i, mm."""
+    pat = slot_pattern(int(phys["box_rows"][i]), int(phys["box_cols"][i]), str(phys["numbering"][i]),
+                       int(phys["flip"][i]), str(phys["box_fill"][i]), order)
+    pitch = np.array([phys["box_pitch_x_mm"][i], phys["box_pitch_y_mm"][i]])
+    return phys["box_center_xy_mm"][i] + pat * pitch
+
+
+def candidate_scene(phys: dict, i: int, base: Scene, name: str = "paper_fit") -> Scene:
+    """The :class:`Scene` of candidate i (validated); explicit ``slots_mm`` only where the
+    numbering is not the scene's own box numbering (rows, flip 0)."""
+    override = ()
+    if not (phys["numbering"][i] == "rows" and int(phys["flip"][i]) == 0):
+        override = tuple((o, tuple(map(tuple, candidate_slots(phys, i, o).tolist()))) for o in ORDERS)
+    lo, hi = phys["item_band_mm"][i]
+    return base.replace(
+        name=name, a_max_mm_s2=float(phys["a_max_mm_s2"][i]),
+        corner_radius_mm=float(phys["corner_radius_mm"][i]),
+        pick_dwell_s=float(phys["pick_dwell_s"][i]), place_dwell_s=float(phys["place_dwell_s"][i]),
+        start_xy_mm=tuple(float(v) for v in phys["start_xy_mm"][i]),
+        belt_y_min_mm=float(lo), belt_y_max_mm=float(hi),
+        box_center_xy_mm=tuple(float(v) for v in phys["box_center_xy_mm"][i]),
+        box_rows=int(phys["box_rows"][i]), box_cols=int(phys["box_cols"][i]),
+        box_pitch_x_mm=float(phys["box_pitch_x_mm"][i]), box_pitch_y_mm=float(phys["box_pitch_y_mm"][i]),
+        box_fill=str(phys["box_fill"][i]), slots_override_mm=override,
+    )
+
+
+def candidate_params(phys: dict, order: str, speed: float, base: Scene, dtype):
+    """Batched :class:`Params` (C,) of the candidates for one order and belt speed."""
+    c = len(phys["a_max_mm_s2"])
+    p = make_params(base, order, speed, dtype=dtype)
+    slots = np.stack([candidate_slots(phys, i, order) for i in range(c)])
+    rep = lambda x: np.broadcast_to(np.asarray(x), (c,) + np.shape(x)).astype(dtype)
+    return p._replace(
+        belt_speed_mm_s=rep(p.belt_speed_mm_s), lam=rep(p.lam),
+        a_max_mm_s2=phys["a_max_mm_s2"].astype(dtype), v_max_mm_s=rep(p.v_max_mm_s), h_mm=rep(p.h_mm),
+        corner_radius_mm=phys["corner_radius_mm"].astype(dtype),
+        pick_dwell_s=phys["pick_dwell_s"].astype(dtype), place_dwell_s=phys["place_dwell_s"].astype(dtype),
+        x_min_mm=rep(p.x_min_mm), x_max_mm=rep(p.x_max_mm), f_unit_mm=rep(p.f_unit_mm),
+        f_offset=rep(p.f_offset), start_xy_mm=phys["start_xy_mm"].astype(dtype), slots_mm=slots.astype(dtype),
+    )
+
+
+def candidate_layouts(unit_layout, phys: dict, scene: Scene):
+    """(C, K, N, 2): the same beats for every candidate, y mapped into its item band.
+
+    ``unit_layout`` is drawn by :func:`deltasort_jax.layouts.random_beats` for ``scene``
+    (x is the same in every scene; y is rescaled from ``scene``'s band).
+    """
+    lay = np.asarray(unit_layout)
+    uy = (lay[..., 1] - scene.belt_y_min_mm) / (scene.belt_y_max_mm - scene.belt_y_min_mm)
+    lo, hi = phys["item_band_mm"][:, 0], phys["item_band_mm"][:, 1]
+    y = lo[:, None, None] + (hi - lo)[:, None, None] * uy[None]
+    x = np.broadcast_to(lay[..., 0], y.shape)
+    return np.stack([x, y], -1)
+
+
+# ---------------------------------------------------------------------------------
+# scoring
+# ---------------------------------------------------------------------------------
+def simulate_candidates(cands: Candidates, unit_layout, base: Scene, speeds=SPEEDS, progress=None):
+    """Beat times (C, strategies, speeds, K) of FS and GRS for both orders."""
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    phys = decode(cands, base.h_mm)
+    lay = candidate_layouts(unit_layout, phys, base).astype(dtype)  # (C, K, N, 2)
+    c, k = lay.shape[:2]
+    out = np.zeros((c, len(STRATS), len(speeds), k))
+    for oi, order in enumerate(ORDERS):
+        for vi, v in enumerate(speeds):
+            p = candidate_params(phys, order, v, base, dtype)
+            pk = jax.tree_util.tree_map(lambda x: np.repeat(x, k, axis=0), p)
+            flat = lay.reshape(c * k, *lay.shape[2:])
+            out[:, 2 * oi, vi] = fs_beats(flat, pk, progress).beat_time_s.reshape(c, k)
+            out[:, 2 * oi + 1, vi] = single_beats(flat, pk, "greedy", progress=progress).beat_time_s.reshape(c, k)
+    return out
+
+
+def stats_of(bt, speeds=SPEEDS):
+    """Model statistics per candidate: dict strategy -> mean / sd at 7 mm/s, delta 6 -> 8.5."""
+    i7, i6, i85 = speeds.index(7.0), speeds.index(6.0), speeds.index(8.5)
+    out = {}
+    for si, s in enumerate(STRATS):
+        out[s] = {"mean": bt[:, si, i7].mean(-1), "sd": bt[:, si, i7].std(-1, ddof=1),
+                  "delta": bt[:, si, i85].mean(-1) - bt[:, si, i6].mean(-1)}
+    return out
+
+
+def score_of(stats, targets=None):
+    """Weighted squared error (C,) and residuals (C, 12) in units of sigma."""
+    targets = targets or paper_targets()
+    res = []
+    for s in STRATS:
+        for key in ("mean", "sd", "delta"):
+            res.append((stats[s][key] - targets[s][key]) / SIGMA[key])
+    res = np.stack(res, -1)
+    return np.sum(res**2, -1), res
+
+
+RESIDUAL_NAMES = [f"{s}_{k}" for s in STRATS for k in ("mean", "sd", "delta")]
+
+
+def static_gain(cands: Candidates, unit_layout, base: Scene, return_fs: bool = False):
+    """Exact static-belt optimum gain over FS, % (C, 2 orders), mean over the beats
+    (and, with ``return_fs``, FS's mean static beat time (C, 2 orders), s).
+
+    At speed 0 FS picks item i for slot i, so its beat time is the trace of the cost
+    matrix; the optimum is its linear assignment (:mod:`deltasort_jax.bounds`).
+    """
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    phys = decode(cands, base.h_mm)
+    lay = candidate_layouts(unit_layout, phys, base).astype(dtype)
+    c, k = lay.shape[:2]
+    out = np.zeros((c, len(ORDERS)))
+    fs_mean = np.zeros((c, len(ORDERS)))
+    for oi, order in enumerate(ORDERS):
+        p = candidate_params(phys, order, 0.0, base, dtype)
+        pk = jax.tree_util.tree_map(lambda x: np.repeat(x, k, axis=0), p)
+        cost = np.asarray(_static_costs(lay.reshape(c * k, *lay.shape[2:]), pk), np.float64)
+        fs = np.trace(cost, axis1=1, axis2=2)
+        opt, _ = _assign(cost)
+        out[:, oi] = ((fs - opt) / fs * 100).reshape(c, k).mean(-1)
+        fs_mean[:, oi] = fs.reshape(c, k).mean(-1)
+    return (out, fs_mean) if return_fs else out
+
+
+# ---------------------------------------------------------------------------------
+# the search
+# ---------------------------------------------------------------------------------
+def search(base: Scene, seed: int, n_random: int, generations: int, children: int, elite: int,
+           beats: int, progress: bool = False):
+    """Random search + cross-entropy refinement. Returns (candidates, scores, stats, stage)."""
+    from .layouts import random_beats
+
+    rng = np.random.default_rng(seed)
+    unit = np.asarray(random_beats(jax.random.PRNGKey(seed), base, beats))
+    total = (1 + n_random + generations * children) * beats * len(SPEEDS) * 4
+    bar = _bar(total, "calibration", progress)
+    parts, scores, stage, all_stats = [], [], [], []
+
+    def evaluate(c: Candidates, tag: int):
+        bt = simulate_candidates(c, unit, base, progress=bar)
+        st = stats_of(bt)
+        sc, _ = score_of(st)
+        parts.append(c)
+        scores.append(sc)
+        stage.append(np.full(len(c), tag))
+        all_stats.append(st)
+
+    evaluate(Candidates.concat([encode_scene(base), random_candidates(rng, n_random)]), 0)
+    for gen in range(generations):
+        cands = Candidates.concat(parts)
+        sc = np.concatenate(scores)
+        top = cands.take(np.argsort(sc)[:elite])
+        mu, sd = top.u.mean(0), np.maximum(top.u.std(0), 0.02)
+        u = np.clip(mu + sd * rng.standard_normal((children, len(CONT))), 0.0, 1.0)
+        pick = rng.integers(0, elite, children)
+        mutate = rng.random((4, children)) < 0.1
+        kids = Candidates(
+            u,
+            np.where(mutate[0], rng.integers(0, len(GRIDS), children), top.grid[pick]),
+            np.where(mutate[1], rng.integers(0, 2, children), top.major[pick]),
+            np.where(mutate[2], rng.integers(0, 2, children), top.flip[pick]),
+            np.where(mutate[3], rng.integers(0, 2, children), top.fill[pick]),
+        )
+        evaluate(kids, gen + 1)
+    bar.close()
+    cands = Candidates.concat(parts)
+    stats = {s: {k: np.concatenate([st[s][k] for st in all_stats]) for k in ("mean", "sd", "delta")}
+             for s in STRATS}
+    return cands, np.concatenate(scores), stats, np.concatenate(stage)
+
+
+def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, children: int, elite: int,
+                    beats: int, fs_range_s=(26.0, 30.0)):
+    """How large can the optimal gain over FS get anywhere in the search space?
+
+    Maximises the static-belt optimal-assignment gain (mean of both orders) over the
+    same space, random search + cross-entropy refinement, among scenes whose static
+    FS beat time is within ``fs_range_s`` (the paper's FS beats take 27-29 s); cheap,
+    no simulation (cost matrices and assignments only).
+
+    Returns:
+        (candidates, gains (C, 2) %, FS static mean beat time (C, 2) s).
+    """
+    from .layouts import random_beats
+
+    rng = np.random.default_rng(seed + 7)
+    unit = np.asarray(random_beats(jax.random.PRNGKey(seed + 3), base, beats))
+    parts, gains, fss = [], [], []
+
+    def evaluate(c):
+        g, fs = static_gain(c, unit, base, return_fs=True)
+        parts.append(c)
+        gains.append(g)
+        fss.append(fs)
+
+    evaluate(Candidates.concat([encode_scene(base), random_candidates(rng, n_random)]))
+    for _ in range(generations):
+        cands = Candidates.concat(parts)
+        g, fs = np.concatenate(gains), np.concatenate(fss)
+        ok = (fs.mean(1) >= fs_range_s[0]) & (fs.mean(1) <= fs_range_s[1])
+        obj = np.where(ok, g.mean(1), -np.inf)
+        top = cands.take(np.argsort(-obj)[:elite])
+        mu, sd = top.u.mean(0), np.maximum(top.u.std(0), 0.02)
+        pick = rng.integers(0, elite, children)
+        evaluate(Candidates(np.clip(mu + sd * rng.standard_normal((children, len(CONT))), 0, 1),
+                            top.grid[pick], top.major[pick], top.flip[pick], top.fill[pick]))
+    return Candidates.concat(parts), np.concatenate(gains), np.concatenate(fss)
+
+
+def rescore(cands: Candidates, base: Scene, seed: int, beats: int, progress: bool = False):
+    """Scores on fresh beats (seed + 1), and the full Table 3 speed grid."""
+    from .layouts import random_beats
+
+    unit = np.asarray(random_beats(jax.random.PRNGKey(seed + 1), base, beats))
+    speeds = (6.0, 6.5, 7.0, 7.5, 8.0, 8.5)
+    bt = simulate_candidates(cands, unit, base, speeds=speeds)
+    st = stats_of(bt, speeds)
+    sc, res = score_of(st)
+    return sc, res, st, bt, speeds, unit
+
+
+def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n_random: int | None = None,
+        generations: int | None = None, beats: int | None = None, top_k: int | None = None) -> dict:
+    """Calibration search: ``calibration.csv`` (every candidate, ranked), ``calibration_top.csv``
+    (the top-k re-scored on fresh beats, beside the default), ``paper_fit.toml`` and
+    ``calibration_summary.json`` in ``out_dir``.
+
+    Args:
+        quick: 40 random candidates + 2 x 16 refined, 8 beats, top 2 re-scored on 24
+            beats (else 800 + 5 x 128, 24 beats, top 5 on 150 beats).
+        seed: search seed (numpy generator, layouts ``PRNGKey(seed)``; re-scoring on
+            ``PRNGKey(seed + 1)``).
+        scene: base scene (default ``paper``): the fixed parameters (h, v_max, workspace,
+            lambda, ...) and the default candidate.
+    """
+    import pandas as pd
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base = scene if isinstance(scene, Scene) else load_scene(scene)
+    n_random = n_random if n_random is not None else (40 if quick else 800)
+    generations = generations if generations is not None else (2 if quick else 5)
+    children = 16 if quick else 128
+    elite = 8 if quick else 24
+    n_beats = beats or (8 if quick else 24)
+    top_k = top_k or (2 if quick else 5)
+    rescore_beats = 24 if quick else 150
+    for name, val, lo in (("n_random", n_random, 1), ("generations", generations, 0), ("beats", n_beats, 2),
+                          ("top_k", top_k, 1)):
+        if val < lo:
+            raise ValueError(f"{name} must be >= {lo}, got {val}")
+    cands, scores, stats, stage = search(base, seed, n_random, generations, children, elite, n_beats, progress)
+    t_search = time.perf_counter() - t0
+    phys = decode(cands, base.h_mm)
+    rank = np.argsort(np.argsort(scores, kind="stable"), kind="stable")
+    df = _frame(phys)
+    df.insert(0, "candidate", np.arange(len(cands)))
+    df.insert(1, "stage", stage)
+    df.insert(2, "rank", rank)
+    df.insert(3, "score", scores)
+    for s in STRATS:
+        for k in ("mean", "sd", "delta"):
+            df[f"{s}_{k}_s"] = stats[s][k]
+    df.sort_values("rank").to_csv(out / "calibration.csv", index=False, float_format="%.6g")
+
+    # re-score the top k and the default (candidate 0) on fresh, larger samples
+    top = np.argsort(scores, kind="stable")[:top_k]
+    sel = np.concatenate([[0], top[top != 0]])
+    sc2, res2, st2, bt2, speeds2, unit2 = rescore(cands.take(sel), base, seed, rescore_beats, progress)
+    gains = static_gain(cands.take(sel), unit2, base)
+    t_rescore = time.perf_counter() - t0 - t_search
+    best_local = 1 + int(np.argmin(sc2[1:])) if len(sel) > 1 else 0
+    if sc2[best_local] > sc2[0]:
+        best_local = 0  # the default fits better on fresh beats: keep it
+    rows = []
+    for j, ci in enumerate(sel):
+        r = {"candidate": int(ci), "is_default": bool(ci == 0), "search_score": float(scores[ci]),
+             "rescore": float(sc2[j]), "static_opt_gain1_pct": float(gains[j, 0]),
+             "static_opt_gain2_pct": float(gains[j, 1])}
+        r.update({f"res_{n}": float(v) for n, v in zip(RESIDUAL_NAMES, res2[j], strict=True)})
+        for si, s in enumerate(STRATS):
+            for vi, v in enumerate(speeds2):
+                r[f"{s}_bt_{v:g}_s"] = float(bt2[j, si, vi].mean())
+            r[f"{s}_sd_7_s"] = float(st2[s]["sd"][j])
+        rows.append(r)
+    top_df = pd.DataFrame(rows)
+    top_df.to_csv(out / "calibration_top.csv", index=False, float_format="%.6g")
+
+    best_c = int(sel[best_local])
+    best_scene = candidate_scene(phys, best_c, base) if best_c != 0 else base
+    (out / "paper_fit.toml").write_text(scene_toml(best_scene, phys, best_c, float(sc2[best_local]),
+                                                   float(sc2[0]), seed))
+    # can any scene of the space reach the paper's gains? maximise the static optimal gain
+    mg_c, mg_g, mg_fs = max_gain_search(base, seed, 64 if quick else 600, 2 if quick else 4, 16 if quick else 96,
+                                        8 if quick else 16, 4 if quick else 8)
+    ok = (mg_fs.mean(1) >= 26.0) & (mg_fs.mean(1) <= 30.0)
+    mg_i = int(np.argmax(np.where(ok, mg_g.mean(1), -np.inf))) if ok.any() else int(np.argmax(mg_g.mean(1)))
+    mg_phys = decode(mg_c.take(np.array([mg_i])), base.h_mm)
+    mg_scene = candidate_scene(mg_phys, 0, base, name="max_gain")
+    # re-measure the chosen one on the fresh beats, with the simulated GRS as well
+    g_re, fs_re = static_gain(mg_c.take(np.array([mg_i])), unit2, base, return_fs=True)
+    bt_mg = simulate_candidates(mg_c.take(np.array([mg_i])), unit2[:min(len(unit2), 48)], base, speeds=(7.0,))
+    (out / "max_gain.toml").write_text(scene_toml(mg_scene, mg_phys, 0, math.nan, math.nan, seed).replace(
+        "fitted to Tables 2-3", "of largest static optimal gain over FS (not a fit)"))
+    targets = paper_targets()
+    summary = {
+        "seed": seed, "quick": quick, "candidates": int(len(cands)), "beats_search": n_beats,
+        "beats_rescore": rescore_beats, "bounds": BOUNDS_TEXT, "sigma": SIGMA,
+        "targets": targets, "best_candidate": best_c, "best_is_default": best_c == 0,
+        "best_rescore": float(sc2[best_local]), "default_rescore": float(sc2[0]),
+        "best_residuals_sigma": dict(zip(RESIDUAL_NAMES, map(float, res2[best_local]), strict=True)),
+        "default_residuals_sigma": dict(zip(RESIDUAL_NAMES, map(float, res2[0]), strict=True)),
+        "best_stats": {s: {k: float(st2[s][k][best_local]) for k in ("mean", "sd", "delta")} for s in STRATS},
+        "default_stats": {s: {k: float(st2[s][k][0]) for k in ("mean", "sd", "delta")} for s in STRATS},
+        "best_scene": _jsonable(best_scene.to_dict()),
+        "best_static_opt_gain_pct": {"1": float(gains[best_local, 0]), "2": float(gains[best_local, 1])},
+        "default_static_opt_gain_pct": {"1": float(gains[0, 0]), "2": float(gains[0, 1])},
+        "max_gain_search": {
+            "candidates": int(len(mg_c)), "fs_static_range_s": [26.0, 30.0], "feasible": int(ok.sum()),
+            "search_gain_pct": {"1": float(mg_g[mg_i, 0]), "2": float(mg_g[mg_i, 1])},
+            "fresh_static_opt_gain_pct": {"1": float(g_re[0, 0]), "2": float(g_re[0, 1])},
+            "fresh_static_fs_s": {"1": float(fs_re[0, 0]), "2": float(fs_re[0, 1])},
+            "grs_gain_at_7_pct": {o: float((bt_mg[0, 2 * i, 0].mean() - bt_mg[0, 2 * i + 1, 0].mean())
+                                           / bt_mg[0, 2 * i, 0].mean() * 100) for i, o in enumerate(("1", "2"))},
+            "fs_at_7_s": {o: float(bt_mg[0, 2 * i, 0].mean()) for i, o in enumerate(("1", "2"))},
+            "scene": _jsonable(mg_scene.to_dict()),
+        },
+        "paper_gain_pct": {"GRS1": 5.18, "GES1": 9.87, "GRS2": 10.32, "GES2": 10.61},
+        "wall_s": {"search": round(t_search, 2), "rescore": round(t_rescore, 2),
+                   "total": round(time.perf_counter() - t0, 2)},
+    }
+    (out / "calibration_summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _jsonable(d):
+    return json.loads(json.dumps(d, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def _frame(phys: dict):
+    import pandas as pd
+
+    cols = {}
+    for k, v in phys.items():
+        v = np.asarray(v)
+        if v.ndim == 2:
+            cols[f"{k}_0"], cols[f"{k}_1"] = v[:, 0], v[:, 1]
+        else:
+            cols[k] = v
+    return pd.DataFrame(cols)
+
+
+def scene_toml(scene: Scene, phys: dict, ci: int, score: float, default_score: float, seed: int) -> str:
+    """The best candidate as a preset TOML (``preset = "paper"`` plus the fitted keys)."""
+    d = scene.to_dict()
+    keys = ("a_max_mm_s2", "corner_radius_mm", "pick_dwell_s", "place_dwell_s", "start_xy_mm",
+            "belt_y_min_mm", "belt_y_max_mm", "box_center_xy_mm", "box_rows", "box_cols", "box_pitch_x_mm",
+            "box_pitch_y_mm", "box_fill")
+    fmt = lambda v: (f"[{', '.join(f'{x:.4f}' for x in v)}]" if isinstance(v, (list, tuple))
+                     else f'"{v}"' if isinstance(v, str) else (str(v) if isinstance(v, int) else f"{v:.6g}"))
+    lines = [
+        f"# Scene fitted to Tables 2-3 of Zhang et al. (2018) by `deltasort calibrate --seed {seed}`",
+        f"# (candidate {ci}; weighted squared error {score:.2f} vs {default_score:.2f} for the default `paper`",
+        "# scene on the same fresh beats; see results/REPORT.md, 'Calibration').",
+        f"# belt (350 mm wide): y in [{phys['belt_lower_edge_mm'][ci]:.1f}, {phys['belt_lower_edge_mm'][ci] + 350:.1f}] mm;"
+        f" box {phys['box_gap_mm'][ci]:.1f} mm above its edge.",
+        f"# numbering (Fig. 5): by {phys['numbering'][ci]}, order 1 from the "
+        + ("far side/upstream" if int(phys["flip"][ci]) else "belt side/downstream") + " end.",
+        'preset = "paper"',
+        f'name = "{scene.name}"',
+    ]
+    lines += [f"{k} = {fmt(d[k])}" for k in keys]
+    if scene.slots_override_mm:
+        lines.append("")
+        lines.append("[slots_mm]")
+        for order, slots in scene.slots_override_mm:
+            body = ", ".join(f"[{x:.4f}, {y:.4f}]" for x, y in slots)
+            lines.append(f"{order} = [{body}]")
+    return "\n".join(lines) + "\n"
+
+
+def report_md(out_dir) -> str:
+    """Markdown section from ``calibration_summary.json``."""
+    path = Path(out_dir) / "calibration_summary.json"
+    if not path.exists():
+        return "## Calibration\n\n(calibration_summary.json not found: run `deltasort calibrate` first.)\n"
+    s = json.loads(path.read_text())
+    t = s["targets"]
+    lines = [
+        "## Calibration: the open scene parameters fitted to Tables 2-3",
+        "",
+        f"{s['candidates']} candidate scenes (random search + cross-entropy refinement, seed {s['seed']}; "
+        f"{s['beats_search']} common random beats each), scored by the weighted squared error of 12 numbers: "
+        f"Table 2's mean (sigma {s['sigma']['mean']} s) and SD (sigma {s['sigma']['sd']} s) of FS1, GRS1, FS2, "
+        f"GRS2 at 7 mm/s and Table 3's change from 6 to 8.5 mm/s (sigma {s['sigma']['delta']} s). The best "
+        f"candidates and the default were re-scored on {s['beats_rescore']} fresh beats. Bounds of the search: "
+        + "; ".join(f"{k}: {v}" for k, v in s["bounds"].items()) + ".",
+        "",
+        "| statistic | paper | default `paper` scene | best fit |",
+        "|---|---|---|---|",
+    ]
+    for st in STRATS:
+        for k, label in (("mean", "mean BT @7 (s)"), ("sd", "SD BT @7 (s)"), ("delta", "BT(8.5) - BT(6) (s)")):
+            lines.append(f"| {st} {label} | {t[st][k]:.2f} | {s['default_stats'][st][k]:.2f} | "
+                         f"{s['best_stats'][st][k]:.2f} |")
+    lines.append(f"| weighted squared error | 0 | {s['default_rescore']:.1f} | {s['best_rescore']:.1f} |")
+    lines.append("")
+    b = s["best_scene"]
+    lines.append(
+        f"Best fit (preset `paper_fit`{' = the default' if s['best_is_default'] else ''}): a_max "
+        f"{b['a_max_mm_s2'] / G_MM_S2:.1f} g, R {b['corner_radius_mm']:.0f} mm, dwells "
+        f"{b['pick_dwell_s']:.3f} / {b['place_dwell_s']:.3f} s, O = ({b['start_xy_mm'][0]:.0f}, "
+        f"{b['start_xy_mm'][1]:.0f}) mm, items in y [{b['belt_y_min_mm']:.0f}, {b['belt_y_max_mm']:.0f}] mm, "
+        f"box {b['box_rows']} x {b['box_cols']} at ({b['box_center_xy_mm'][0]:.0f}, {b['box_center_xy_mm'][1]:.0f}) "
+        f"mm, pitch {b['box_pitch_x_mm']:.0f} x {b['box_pitch_y_mm']:.0f} mm, {b['box_fill']}.")
+    bg, dg, mg = s["best_static_opt_gain_pct"], s["default_static_opt_gain_pct"], s["max_gain_search"]
+    pg = s["paper_gain_pct"]
+    fg = mg["fresh_static_opt_gain_pct"]
+    lines += [
+        "",
+        f"Reachability: on a static belt the exact optimal assignment gains {dg['1']:.2f} % / {dg['2']:.2f} % "
+        f"(orders 1 / 2) over FS in the default scene and {bg['1']:.2f} % / {bg['2']:.2f} % in the best fit. "
+        f"A separate search over the same space ({mg['candidates']} scenes) for the largest optimal gain among "
+        f"scenes whose static FS beat time is {mg['fs_static_range_s'][0]:g}-{mg['fs_static_range_s'][1]:g} s "
+        f"found at most {fg['1']:.2f} % / {fg['2']:.2f} % (re-measured on fresh beats; preset `max_gain` in "
+        f"the output folder; its GRS gains at 7 mm/s: {mg['grs_gain_at_7_pct']['1']:.2f} % / "
+        f"{mg['grs_gain_at_7_pct']['2']:.2f} %). The paper reports GRS {pg['GRS1']} % / {pg['GRS2']} % and GES "
+        f"{pg['GES1']} % / {pg['GES2']} %. No planner can beat the optimal assignment, so gains above it are "
+        "unreachable in these scenes: "
+        + ("the paper's GES gains are not reachable anywhere in the searched space."
+           if max(fg.values()) < min(pg["GES1"], pg["GES2"]) else
+           "the largest optimal gains found do reach the paper's GES gains."),
+        "",
+    ]
+    return "\n".join(lines)

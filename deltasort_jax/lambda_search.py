@@ -1,0 +1,666 @@
+"""Tuning lambda of the cost function (eqs. 11-12): an exact grid and a gradient tuner.
+
+The paper gives lambda no value. In a single beat every item starts upstream of
+``x = 0`` and the belt moves only ~200 mm during the beat, so ``f(x) = 0`` for almost
+every decision and lambda has no effect; it matters only in continuous runs near the
+matching speed, when a backlog pushes items past ``x = 0``. So both tuners score
+continuous runs of K beats (Table 4's setting).
+
+* **Grid** (:func:`lambda_grid`): lambda x belt speed x placement order x stream seed,
+  all traced :class:`~deltasort_jax.scene.Params` fields or batched inputs of ONE
+  compiled program (the exact simulator, policy ``greedy``, mode ``continuous``).
+  lambda = 0 is GRS-NC. Scored by the matching speed (largest grid speed below the
+  first speed with a miss) and the total time of the run.
+* **Gradient tuner** (:func:`tune_lambda`): the same run with one relaxation, the
+  selection. The exact step picks ``argmin_j L_j`` (eq. 11); :func:`soft_beat_step`
+  takes a fraction ``w_j = softmax(-L / temperature)_j`` of every available item
+  (capped by the mass the item has left, :func:`capped_softmin`) and advances the
+  clock by the ``w``-expected step duration; items are taken and lost fractionally
+  (an item's "availability" mass). The losses use a
+  logistic of the reachability margin of :func:`deltasort_jax.motion.reachable`
+  instead of its step. The cost ``L`` is :func:`deltasort_jax.policies.greedy_cost`
+  and every duration comes from :mod:`deltasort_jax.motion` -- no second copy of the
+  physics. As temperature and margin scale go to 0 the surrogate is the exact
+  simulator (tested). ``log(lambda)`` is optimised with ``optax.adam`` on the
+  expected beat time plus a penalty per lost item, with an annealed temperature;
+  the result is then scored with the exact grid program.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .motion import intercept_time, move_duration
+from .policies import StepView, greedy_cost
+from .scene import ORDERS, Scene, load_scene, make_params
+
+ORDER_TAG = {"bottom_to_top": "1", "top_to_bottom": "2"}
+RUN_CHUNK = 32  # continuous runs per compiled call (the batch is padded to a multiple)
+
+
+def _dtype():
+    return np.float64 if jax.config.jax_enable_x64 else np.float32
+
+
+# ---------------------------------------------------------------------------------
+# the exact grid: one compiled program
+# ---------------------------------------------------------------------------------
+class RunSummary(NamedTuple):
+    """Per-run outputs of :func:`continuous_runs` (B runs of K beats).
+
+    Fields:
+        misses: (B,) items lost over the run.
+        total_time_s: (B,) end of the last beat, s.
+        mean_beat_time_s: (B,) s.
+    """
+
+    misses: Any
+    total_time_s: Any
+    mean_beat_time_s: Any
+
+
+TRACE_COUNT = {"continuous": 0}
+
+
+def _continuous_one(stream_xy, params):
+    from .simulate import simulate_run
+
+    TRACE_COUNT["continuous"] += 1  # runs at trace time only (the no-retrace test)
+    r = simulate_run(stream_xy, params, "greedy", "continuous")
+    return RunSummary(jnp.sum(r.misses), r.t_end_s[-1], jnp.mean(r.beat_time_s))
+
+
+@functools.cache
+def _continuous_fn():
+    from .bounds import analysis_jit
+
+    return analysis_jit(jax.vmap(_continuous_one))
+
+
+def continuous_runs(streams, seed_index, params, progress=None) -> RunSummary:
+    """Exact continuous greedy runs, each with its own parameters (one compile).
+
+    Args:
+        streams: (S, K, N, 2) stream layouts, one per seed, mm.
+        seed_index: (B,) which stream each run uses.
+        params: :class:`Params` with a leading axis B (lambda, speed, slots, ...).
+        progress: optional tqdm bar advanced per run.
+    Returns:
+        :class:`RunSummary` of numpy arrays (B,).
+    """
+    streams = np.asarray(streams)
+    seed_index = np.asarray(seed_index)
+    b = seed_index.shape[0]
+    outs = []
+    for lo in range(0, b, RUN_CHUNK):
+        idx = np.minimum(np.arange(lo, lo + RUN_CHUNK), b - 1)
+        part = jax.tree_util.tree_map(lambda x, idx=idx: np.asarray(x)[idx], params)
+        res = _continuous_fn()(streams[seed_index[idx]], part)
+        m = min(RUN_CHUNK, b - lo)
+        outs.append(jax.tree_util.tree_map(lambda y, m=m: np.asarray(y)[:m], res))
+        if progress is not None:
+            progress.update(m)
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def grid_params(scene: Scene, orders, lambdas, speeds, n_seeds: int, dtype=None):
+    """Flat batch over order x lambda x speed x seed.
+
+    Returns:
+        params (batched :class:`Params`), and a dict of the (B,) index columns
+        ``order``, ``lambda``, ``belt_speed_mm_s``, ``seed``.
+    """
+    from .bounds import stack_params
+
+    dtype = dtype or _dtype()
+    base = {o: make_params(scene, o, dtype=dtype) for o in orders}
+    o_i, l_i, v_i, s_i = np.meshgrid(np.arange(len(orders)), np.arange(len(lambdas)),
+                                     np.arange(len(speeds)), np.arange(n_seeds), indexing="ij")
+    o_i, l_i, v_i, s_i = (a.ravel() for a in (o_i, l_i, v_i, s_i))
+    lam = np.asarray(lambdas, np.float64)[l_i]
+    spd = np.asarray(speeds, np.float64)[v_i]
+    make_params(scene, orders[0], float(spd.max()), float(lam.max()))  # validate the ranges
+    stacked = {o: stack_params([base[o]]) for o in orders}
+    fields = {}
+    for name in base[orders[0]]._fields:
+        per_order = np.stack([np.asarray(getattr(stacked[o], name))[0] for o in orders])
+        fields[name] = per_order[o_i]
+    fields["lam"] = lam.astype(dtype)
+    fields["belt_speed_mm_s"] = spd.astype(dtype)
+    params = type(base[orders[0]])(**fields)
+    cols = {"order": np.asarray(orders)[o_i], "lambda": lam, "belt_speed_mm_s": spd, "seed": s_i}
+    return params, cols
+
+
+def stream_layouts(scene: Scene, seed: int, n_seeds: int, n_beats: int, dtype=None):
+    """(S, K, N, 2): one continuous stream per ``fold_in(PRNGKey(seed), s)``."""
+    from .layouts import random_layouts
+
+    return np.asarray(random_layouts(jax.random.PRNGKey(seed), scene, n_seeds, n_beats, stream=True,
+                                     dtype=dtype or _dtype()))
+
+
+def lambda_grid(scene: Scene, lambdas, speeds, n_beats: int, n_seeds: int, seed: int,
+                orders=ORDERS, progress: bool = False):
+    """Exact continuous greedy runs over the grid; one row per run (pandas)."""
+    import pandas as pd
+
+    from .bounds import _bar
+
+    streams = stream_layouts(scene, seed, n_seeds, n_beats)
+    params, cols = grid_params(scene, tuple(orders), lambdas, speeds, n_seeds)
+    bar = _bar(len(cols["seed"]), "lambda grid", progress)
+    res = continuous_runs(streams, cols["seed"], params, progress=bar)
+    bar.close()
+    df = pd.DataFrame(cols)
+    df["strategy"] = ["GRS" + ORDER_TAG[o] for o in df["order"]]
+    df["misses"] = res.misses
+    df["total_time_s"] = res.total_time_s
+    df["mean_beat_time_s"] = res.mean_beat_time_s
+    return df
+
+
+def matching_speeds(runs):
+    """Matching speed per (strategy, lambda, seed): the largest grid speed below the
+    first grid speed with a miss (the largest speed if none misses; NaN if the slowest
+    misses)."""
+    import pandas as pd
+
+    rows = []
+    for (strat, lam, seed), g in runs.groupby(["strategy", "lambda", "seed"], sort=True):
+        g = g.sort_values("belt_speed_mm_s")
+        v = g["belt_speed_mm_s"].to_numpy()
+        ok = g["misses"].to_numpy() == 0
+        first_fail = np.argmin(ok) if not ok.all() else len(ok)
+        ms = v[first_fail - 1] if first_fail > 0 else np.nan
+        rows.append({"strategy": strat, "lambda": lam, "seed": seed, "matching_speed_mm_s": ms})
+    return pd.DataFrame(rows)
+
+
+def grid_table(runs):
+    """lambda_grid.csv: one row per (strategy, lambda, speed), with the matching speed."""
+    agg = runs.groupby(["strategy", "order", "lambda", "belt_speed_mm_s"], sort=True).agg(
+        success_rate=("misses", lambda m: float(np.mean(np.asarray(m) == 0))),
+        mean_total_time_s=("total_time_s", "mean"),
+        mean_beat_time_s=("mean_beat_time_s", "mean"),
+        mean_misses=("misses", "mean"),
+        runs=("misses", "size"),
+    ).reset_index()
+    ms = matching_speeds(runs).groupby(["strategy", "lambda"])["matching_speed_mm_s"]
+    stats = ms.agg(["mean", "min", "max"]).reset_index().rename(columns={
+        "mean": "matching_speed_mean_mm_s", "min": "matching_speed_min_mm_s", "max": "matching_speed_max_mm_s"})
+    return agg.merge(stats, on=["strategy", "lambda"])
+
+
+def best_lambda(table, strategy: str):
+    """Grid optimum: largest mean matching speed; ties -> smallest mean total time at the
+    fastest speed every tied lambda survives on every seed; then the smaller lambda."""
+    t = table[table["strategy"] == strategy]
+    per = t.groupby("lambda")["matching_speed_mean_mm_s"].first()
+    top = per[per >= per.max() - 1e-9].index.to_numpy()
+    if len(top) == 1:
+        return float(top[0])
+    sub = t[t["lambda"].isin(top)]
+    ok = sub.groupby("belt_speed_mm_s")["success_rate"].min()
+    ok = ok[ok >= 1.0]
+    if ok.empty:
+        return float(np.min(top))
+    v_ref = ok.index.max()
+    at = sub[sub["belt_speed_mm_s"] == v_ref].sort_values(["mean_total_time_s", "lambda"])
+    return float(at["lambda"].iloc[0])
+
+
+# ---------------------------------------------------------------------------------
+# the differentiable surrogate
+# ---------------------------------------------------------------------------------
+class SoftCarry(NamedTuple):
+    """State of the relaxed beat (N items).
+
+    Fields:
+        t: () clock, s (an expectation under the soft choices).
+        robot_xy: (2,) robot position (always the last slot: it does not depend on the choice).
+        avail: (N,) availability mass of each item in [0, 1] (1: pending, 0: taken or lost).
+        lost: () lost mass so far (items).
+    """
+
+    t: Any
+    robot_xy: Any
+    avail: Any
+    lost: Any
+
+
+def _soft_reach(t, robot_xy, x0, y0, params, reach_scale_mm):
+    """Item x at t, entry mask, and a smooth "still reachable" weight in (0, 1).
+
+    The margin is the inequality of :func:`deltasort_jax.motion.reachable`
+    (``x - x_min - v T(|(x_min, y) - P|)``, mm); its logistic with scale
+    ``reach_scale_mm`` tends to the exact step as the scale goes to 0.
+    """
+    x = x0 - params.belt_speed_mm_s * t
+    d_star = jnp.sqrt((params.x_min_mm - robot_xy[0]) ** 2 + (y0 - robot_xy[1]) ** 2)
+    margin = (x - params.x_min_mm) - params.belt_speed_mm_s * move_duration(d_star, params)
+    p_ok = jax.nn.sigmoid(margin / reach_scale_mm)
+    gap = jnp.maximum(x0 - params.x_max_mm, 0.0)
+    v = params.belt_speed_mm_s
+    entry = jnp.where(gap > 0, gap / jnp.where(v > 0, v, 1.0) + jnp.where(v > 0, 0.0, jnp.inf), 0.0)
+    entered = (x <= params.x_max_mm) | (t >= entry)
+    return x, entered, p_ok, entry
+
+
+def capped_softmin(cost, avail, cand, temperature, iterations: int = 60):
+    """Soft choice of one unit of mass among items with capacities (entropic, capped).
+
+    Solves ``r = argmin_{0 <= r <= avail, sum r = m} <r, cost> - T H(r)`` with
+    ``m = min(1, sum avail)``: ``r_j = min(avail_j, exp((tau - cost_j) / T))`` with the
+    threshold ``tau`` found by bisection. Its gradient comes from the implicit
+    function theorem (one Newton step whose value is exactly zero), not from the
+    bisection. As ``T -> 0`` with 0/1 capacities, ``r`` is the indicator of the
+    masked argmin (the exact policy's pick).
+
+    Args:
+        cost: (N,) eq. 11 cost, mm.  avail: (N,) capacities in [0, 1].
+        cand: (N,) bool, the candidates.  temperature: () mm.
+    Returns:
+        (N,) r >= 0, zero off ``cand``, summing to ``min(1, sum avail[cand])``.
+    """
+    dtype = cost.dtype
+    a = jnp.where(cand, avail, 0.0)
+    target = jnp.minimum(1.0, jnp.sum(a))
+    log_a = jnp.log(jnp.where(cand & (a > 0), a, 1.0))
+    c = jnp.where(cand, cost, 0.0)
+    n = cost.shape[0]
+
+    def mass(tau):
+        logr = jnp.minimum(log_a, (tau - c) / temperature)
+        return jnp.where(cand & (a > 0), jnp.exp(logr), 0.0)
+
+    c_sg = jax.lax.stop_gradient(c)
+    big = jnp.asarray(1e30, dtype)
+    lo0 = jnp.min(jnp.where(cand, c_sg, big)) + jax.lax.stop_gradient(temperature) * (
+        jnp.log(jnp.maximum(jax.lax.stop_gradient(target), 1e-30)) - math.log(n))
+    hi0 = jnp.max(jnp.where(cand, c_sg, -big))
+
+    def bisect(_, b):
+        lo, hi = b
+        mid = 0.5 * (lo + hi)
+        under = jnp.sum(jax.lax.stop_gradient(mass(mid))) < jax.lax.stop_gradient(target)
+        return jnp.where(under, mid, lo), jnp.where(under, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, iterations, bisect, (lo0, hi0))
+    tau0 = jax.lax.stop_gradient(0.5 * (lo + hi))
+    r0 = mass(tau0)
+    # d tau / d(cost, avail) by the implicit function theorem: F(tau) = sum r - target = 0,
+    # dF/dtau = sum of the uncapped r / T (entries at the cap boundary count as uncapped)
+    free = cand & (a > 0) & ((tau0 - c) / temperature <= log_a + 1e-9)
+    slope = jax.lax.stop_gradient(jnp.sum(jnp.where(free, r0, 0.0)) / temperature)
+    safe_slope = jnp.where(slope > 0, slope, 1.0)
+    corr = jnp.where(slope > 0, (jnp.sum(r0) - target) / safe_slope, 0.0)
+    tau = tau0 - (corr - jax.lax.stop_gradient(corr))  # value tau0, gradient of the root
+    r = mass(tau)
+    total = jnp.sum(r)
+    return jnp.minimum(r * (target / jnp.where(total > 0, total, 1.0)), a)
+
+
+def soft_beat_step(carry: SoftCarry, slot_xy, *, x0, y0, params, temperature, reach_scale_mm,
+                   eps: float = 1e-6, intercept_iterations: int = 3):
+    """One relaxed step of :func:`deltasort_jax.simulate.beat_step` (greedy policy).
+
+    Differences from the exact step, all of which vanish as ``temperature`` and
+    ``reach_scale_mm`` go to 0: items are lost with weight ``1 - p_ok`` (logistic of
+    the reachability margin) instead of all-or-nothing; the pick is a distribution
+    ``w = softmax(-L / temperature)`` over available items, capped by their mass
+    (``L`` = eq. 11, via :func:`deltasort_jax.policies.greedy_cost`) instead of the
+    argmin; the clock
+    advances by the ``w``-expected step duration (eq. 9 interception, dwells, place
+    move: the same motion-law functions); each item's availability shrinks by ``w``.
+    An item counts as pending while its mass exceeds ``eps``. The choice
+    ``w = capped_softmin(L, avail)`` moves exactly one unit of mass per filled slot
+    (no item gives more than it has), so mass is conserved: taken + lost + pending =
+    N at all times.
+
+    Args:
+        carry: :class:`SoftCarry`.
+        slot_xy: (2,) slot B_i.
+        x0, y0: (N,) item positions at t = 0, mm.
+        temperature: () softmin temperature, mm (the unit of eq. 11's cost).
+        reach_scale_mm: () logistic scale of the reachability margin, mm.
+    Returns:
+        (new carry, expected step duration in s (0 if the slot stays empty)).
+    """
+    # 1. soft losses at the decision time
+    _, entered, p_ok, entry = _soft_reach(carry.t, carry.robot_xy, x0, y0, params, reach_scale_mm)
+    lost_now = carry.avail * (1.0 - p_ok)
+    avail = carry.avail - lost_now
+    lost = carry.lost + jnp.sum(lost_now)
+    # 2. nothing entered yet: wait for the first pending item (as the exact step)
+    pending = avail > eps
+    first_entry = jnp.min(jnp.where(pending, entry, jnp.inf))
+    must_wait = ~(pending & entered).any() & pending.any() & jnp.isfinite(first_entry)
+    t = jnp.where(must_wait, jnp.maximum(carry.t, jnp.where(jnp.isfinite(first_entry), first_entry, 0.0)),
+                  carry.t)
+    x, entered, p_ok2, _ = _soft_reach(t, carry.robot_xy, x0, y0, params, reach_scale_mm)
+    lost_wait = jnp.where(must_wait, avail * (1.0 - p_ok2), 0.0)
+    avail = avail - lost_wait
+    lost = lost + jnp.sum(lost_wait)
+    cand = (avail > eps) & entered
+    has = cand.any()
+    # 3. soft choice: capped softmin of eq. 11 over the available items
+    view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=jnp.zeros_like(x))
+    w = capped_softmin(greedy_cost(view, params), avail, cand, temperature)
+    # durations of every candidate pick (eq. 9, dwells, place move)
+    tau = intercept_time(carry.robot_xy, jnp.stack([x, y0]), params, iterations=intercept_iterations)
+    pick_x = x - params.belt_speed_mm_s * tau
+    d2 = jnp.sqrt((slot_xy[0] - pick_x) ** 2 + (slot_xy[1] - y0) ** 2)
+    dur = tau + params.pick_dwell_s + move_duration(d2, params) + params.place_dwell_s
+    step = jnp.where(has, jnp.sum(w * jnp.where(cand, dur, 0.0)), 0.0)
+    new = SoftCarry(
+        t=t + step,
+        robot_xy=jnp.where(has, slot_xy, carry.robot_xy),
+        avail=jnp.where(has, jnp.maximum(avail - w, 0.0), avail),
+        lost=lost,
+    )
+    return new, step
+
+
+def soft_simulate_beat(items_xy, params, temperature, reach_scale_mm, t0=0.0, robot_xy=None):
+    """Relaxed :func:`deltasort_jax.simulate.simulate_beat` (greedy): ``lax.scan`` of
+    :func:`soft_beat_step` over the slots.
+
+    Returns:
+        (beat_time_s, t_end_s, robot_xy (2,), lost mass incl. mass left at the end).
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    items_xy = jnp.asarray(items_xy, dtype)
+    n = items_xy.shape[0]
+    robot_xy = params.start_xy_mm if robot_xy is None else robot_xy
+    t0 = jnp.asarray(t0, dtype)
+    carry = SoftCarry(t=t0, robot_xy=jnp.asarray(robot_xy, dtype), avail=jnp.ones(n, dtype),
+                      lost=jnp.zeros((), dtype))
+    step = functools.partial(soft_beat_step, x0=items_xy[:, 0], y0=items_xy[:, 1], params=params,
+                             temperature=temperature, reach_scale_mm=reach_scale_mm)
+    carry, _ = jax.lax.scan(step, carry, params.slots_mm)
+    lost = carry.lost + jnp.sum(carry.avail)  # mass still pending at the end is lost
+    return carry.t - t0, carry.t, carry.robot_xy, lost
+
+
+def soft_simulate_run(layout_xy, params, temperature, reach_scale_mm, mode: str = "continuous"):
+    """Relaxed :func:`deltasort_jax.simulate.simulate_run` (greedy).
+
+    Returns:
+        beat_time_s (K,), t_end_s (K,), lost (K,) lost mass per beat.
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    layout_xy = jnp.asarray(layout_xy, dtype)
+    if mode == "single":
+        bt, te, _, lost = jax.vmap(lambda xy: soft_simulate_beat(xy, params, temperature, reach_scale_mm))(
+            layout_xy)
+        return bt, te, lost
+
+    def one(carry, xy):
+        t, robot = carry
+        bt, te, robot, lost = soft_simulate_beat(xy, params, temperature, reach_scale_mm, t, robot)
+        return (te, robot), (bt, te, lost)
+
+    init = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype))
+    _, (bt, te, lost) = jax.lax.scan(one, init, layout_xy)
+    return bt, te, lost
+
+
+def surrogate_objective(log_lam, streams, params, temperature, reach_scale_mm, miss_penalty_s):
+    """Per-run surrogate objective: mean beat time + miss_penalty_s * lost items per beat, s.
+
+    Args:
+        log_lam: (B,) log lambda of each run.
+        streams: (B, K, N, 2) stream layouts.
+        params: :class:`Params` batched over B (lambda is replaced by exp(log_lam)).
+    Returns:
+        (B,) s.
+    """
+    def one(ll, xy, p):
+        p = p._replace(lam=jnp.exp(ll))
+        bt, te, lost = soft_simulate_run(xy, p, temperature, reach_scale_mm)
+        k = bt.shape[0]
+        return te[-1] / k + miss_penalty_s * jnp.sum(lost) / k
+
+    return jax.vmap(one)(log_lam, streams, params)
+
+
+@functools.cache
+def _surrogate_jvp_fn():
+    from .bounds import analysis_jit
+
+    def value_and_slope(log_lam, streams, params, temperature, reach_scale_mm, miss_penalty_s):
+        f = lambda ll: surrogate_objective(ll, streams, params, temperature, reach_scale_mm, miss_penalty_s)
+        return jax.jvp(f, (log_lam,), (jnp.ones_like(log_lam),))
+
+    return analysis_jit(value_and_slope)
+
+
+def surrogate_value_and_grad(theta, order_index, streams, params, temperature, reach_scale_mm,
+                             miss_penalty_s, n_orders: int):
+    """Mean surrogate objective per order and its derivative in theta = log lambda.
+
+    Run r depends only on ``theta[order_index[r]]``, so one forward-mode pass with
+    tangent 1 for every run gives each run's derivative in its own order's theta
+    (forward mode: no stored residuals and a third of the reverse-mode compile time).
+
+    Args:
+        theta: (n_orders,) log lambda.  order_index: (B,) int, each run's order.
+        streams: (B, K, N, 2).  params: batched over B.
+    Returns:
+        objective (n_orders,) s and gradient (n_orders,) s per unit of log lambda.
+    """
+    order_index = np.asarray(order_index)
+    vals, slopes = _surrogate_jvp_fn()(jnp.asarray(theta)[order_index], streams, params, temperature,
+                                       reach_scale_mm, miss_penalty_s)
+    vals, slopes = np.asarray(vals, np.float64), np.asarray(slopes, np.float64)
+    counts = np.bincount(order_index, minlength=n_orders)
+    obj = np.bincount(order_index, vals, minlength=n_orders) / counts
+    grad = np.bincount(order_index, slopes, minlength=n_orders) / counts
+    return obj, grad
+
+
+def tune_lambda(scene: Scene, streams, speeds_per_order, lam0: float, steps: int, seed_count: int,
+                lr: float = 0.15, temp_start_mm: float = 20.0, temp_end_mm: float = 0.5,
+                reach_start_mm: float = 5.0, reach_end_mm: float = 0.5, miss_penalty_s: float = 2.0,
+                progress: bool = False):
+    """Adam on log(lambda) per order with the surrogate, temperature annealed
+    geometrically from ``temp_start_mm`` to ``temp_end_mm`` (and the margin scale alike).
+
+    Args:
+        streams: (S, K, N, 2) stream layouts (S >= seed_count).
+        speeds_per_order: dict order -> belt speeds (mm/s) at which the runs are scored.
+        lam0: initial lambda (> 0) for both orders.
+    Returns:
+        (final lambda per order dict, trajectory rows list of dicts).
+    """
+    import optax
+
+    from .bounds import _bar, stack_params
+
+    if lam0 <= 0:
+        raise ValueError(f"lam0 must be > 0 (the tuner works on log lambda), got {lam0}")
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    dtype = _dtype()
+    orders = list(ORDERS)
+    plist, oidx, sidx = [], [], []
+    for o_i, o in enumerate(orders):
+        for v in speeds_per_order[o]:
+            for s in range(seed_count):
+                plist.append(make_params(scene, o, float(v), lam0, dtype=dtype))
+                oidx.append(o_i)
+                sidx.append(s)
+    params = stack_params(plist)
+    st = jnp.asarray(np.asarray(streams)[np.asarray(sidx)], dtype)
+    oidx = np.asarray(oidx)
+    theta = jnp.full(len(orders), math.log(lam0), dtype)
+    opt = optax.adam(lr)
+    state = opt.init(theta)
+    traj = []
+    bar = _bar(steps, "tune lambda", progress)
+    for k in range(steps):
+        frac = k / max(steps - 1, 1)
+        temp = temp_start_mm * (temp_end_mm / temp_start_mm) ** frac
+        reach = reach_start_mm * (reach_end_mm / reach_start_mm) ** frac
+        val, g = surrogate_value_and_grad(theta, oidx, st, params, jnp.asarray(temp, dtype),
+                                          jnp.asarray(reach, dtype), jnp.asarray(miss_penalty_s, dtype),
+                                          n_orders=len(orders))
+        g = np.where(np.isfinite(g), g, 0.0)
+        for o_i, o in enumerate(orders):
+            traj.append({"step": k, "strategy": "GRS" + ORDER_TAG[o], "order": o,
+                         "log_lambda": float(theta[o_i]), "lambda": float(np.exp(theta[o_i])),
+                         "temperature_mm": temp, "reach_scale_mm": reach,
+                         "objective_s": float(val[o_i]), "grad_log_lambda": float(g[o_i])})
+        updates, state = opt.update(jnp.asarray(g, dtype), state, theta)
+        theta = optax.apply_updates(theta, updates)
+        bar.update(1)
+    bar.close()
+    return {o: float(np.exp(theta[i])) for i, o in enumerate(orders)}, traj
+
+
+# ---------------------------------------------------------------------------------
+# the experiment
+# ---------------------------------------------------------------------------------
+LAMBDAS_FULL = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
+LAMBDAS_QUICK = (0.0, 10.0, 100.0, 1000.0)
+
+
+def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, beats: int | None = None,
+        seeds: int | None = None, speeds=None, lambdas=None, steps: int | None = None) -> dict:
+    """Lambda experiment: ``lambda_grid.csv``, ``lambda_runs.csv``, ``lambda_tuning.csv``,
+    ``lambda_summary.json`` in ``out_dir``.
+
+    Args:
+        quick: 20-beat runs, 2 streams, 4 lambdas, 11 speeds, 8 tuner steps (else 50
+            beats, 3 streams, 9 lambdas, 25 speeds 6.5-8.9 mm/s, 30 steps).
+        seed: stream seeds ``fold_in(PRNGKey(seed), s)``.
+        scene: scene file or preset name (default ``paper``).
+    """
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = scene if isinstance(scene, Scene) else load_scene(scene)
+    n_beats = beats or (20 if quick else 50)
+    n_seeds = seeds or (2 if quick else 3)
+    lams = tuple(float(x) for x in (lambdas if lambdas is not None else (LAMBDAS_QUICK if quick else LAMBDAS_FULL)))
+    spd = np.round(np.asarray(speeds if speeds is not None else
+                              (np.arange(6.5, 8.51, 0.2) if quick else np.arange(6.5, 8.91, 0.1)), float), 4)
+    n_steps = steps or (8 if quick else 30)
+    for name, val, lo in (("beats", n_beats, 2), ("seeds", n_seeds, 1), ("steps", n_steps, 1)):
+        if val < lo:
+            raise ValueError(f"{name} must be >= {lo}, got {val}")
+    if 0.0 not in lams:
+        lams = (0.0, *lams)
+    runs = lambda_grid(sc, lams, spd, n_beats, n_seeds, seed, progress=progress)
+    runs.to_csv(out / "lambda_runs.csv", index=False, float_format="%.6f")
+    table = grid_table(runs)
+    table.to_csv(out / "lambda_grid.csv", index=False, float_format="%.6f")
+    t_grid = time.perf_counter() - t_start
+
+    # gradient tuner at the speeds where lambda can matter: around GRS-NC's matching speed
+    streams = stream_layouts(sc, seed, n_seeds, n_beats)
+    tune_speeds, grid_best = {}, {}
+    for o in ORDERS:
+        strat = "GRS" + ORDER_TAG[o]
+        ms0 = table[(table["strategy"] == strat) & (table["lambda"] == 0.0)]["matching_speed_mean_mm_s"].iloc[0]
+        ms0 = float(spd[0]) if not np.isfinite(ms0) else float(ms0)
+        i0 = int(np.argmin(np.abs(spd - ms0)))
+        tune_speeds[o] = [float(spd[i]) for i in sorted({max(i0 - 1, 0), i0, min(i0 + 1, len(spd) - 1)})]
+        grid_best[o] = best_lambda(table, strat)
+    lam0 = sc.lambda_ if sc.lambda_ > 0 else 100.0
+    lam_opt, traj = tune_lambda(sc, streams, tune_speeds, lam0, n_steps, n_seeds, progress=progress)
+    import pandas as pd
+
+    pd.DataFrame(traj).to_csv(out / "lambda_tuning.csv", index=False, float_format="%.6g")
+    t_tune = time.perf_counter() - t_start - t_grid
+
+    # exact score of the tuned lambda (same compiled program as the grid)
+    exact = {}
+    for o in ORDERS:
+        strat = "GRS" + ORDER_TAG[o]
+        r = lambda_grid(sc, (lam_opt[o],), spd, n_beats, n_seeds, seed, orders=(o,))
+        tab = grid_table(r)
+        g = table[table["strategy"] == strat]
+        best = g[g["lambda"] == grid_best[o]]
+        nc = g[g["lambda"] == 0.0]
+        v_ref = float(min(best["matching_speed_min_mm_s"].iloc[0], tab["matching_speed_min_mm_s"].iloc[0]))
+        def at_ref(t, v=v_ref):
+            row = t[np.isclose(t["belt_speed_mm_s"], v)]
+            return float(row["mean_total_time_s"].iloc[0]) if len(row) else math.nan
+        exact[strat] = {
+            "order": o, "lambda_grid_best": grid_best[o], "lambda_optax": lam_opt[o],
+            "matching_speed_grid_best_mm_s": float(best["matching_speed_mean_mm_s"].iloc[0]),
+            "matching_speed_optax_mm_s": float(tab["matching_speed_mean_mm_s"].iloc[0]),
+            "matching_speed_lambda0_mm_s": float(nc["matching_speed_mean_mm_s"].iloc[0]),
+            "reference_speed_mm_s": v_ref,
+            "total_time_at_reference_grid_best_s": at_ref(best),
+            "total_time_at_reference_optax_s": at_ref(tab),
+            "total_time_at_reference_lambda0_s": at_ref(nc),
+            "tuning_speeds_mm_s": tune_speeds[o],
+        }
+    spread = {}
+    for strat, g in table.groupby("strategy"):
+        per = g.groupby("lambda")["matching_speed_mean_mm_s"].first()
+        spread[strat] = {"min_mm_s": float(per.min()), "max_mm_s": float(per.max())}
+    summary = {
+        "scene": sc.name, "seed": seed, "quick": quick, "beats_per_run": n_beats, "streams": n_seeds,
+        "lambdas": list(lams), "speeds_mm_s": [float(v) for v in spd], "tuner_steps": n_steps,
+        "results": exact, "matching_speed_range_over_lambda": spread,
+        "paper_matching_speed_mm_s": {"GRS1NC": 7.41, "GRS1": 7.5, "GRS2NC": 7.72, "GRS2": 8.0},
+        "wall_s": {"grid": round(t_grid, 2), "tuner": round(t_tune, 2),
+                   "total": round(time.perf_counter() - t_start, 2)},
+    }
+    (out / "lambda_summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def report_md(out_dir) -> str:
+    """Markdown section from ``lambda_summary.json`` and ``lambda_grid.csv``."""
+    path = Path(out_dir) / "lambda_summary.json"
+    if not path.exists():
+        return "## Tuning lambda\n\n(lambda_summary.json not found: run `deltasort tune-lambda` first.)\n"
+    s = json.loads(path.read_text())
+    lines = [
+        "## Tuning lambda (eqs. 11-12)",
+        "",
+        f"Scene `{s['scene']}`: exact continuous runs of {s['beats_per_run']} beats, {s['streams']} random "
+        f"streams, lambda in {s['lambdas']} (0 = GRS-NC), belt speeds {s['speeds_mm_s'][0]:g}-"
+        f"{s['speeds_mm_s'][-1]:g} mm/s, one compiled program. Matching speed = largest grid speed below "
+        "the first speed with a missed item (mean over streams). The gradient tuner optimises log lambda "
+        f"with Adam ({s['tuner_steps']} steps) on the softmin surrogate; its lambda is then scored with the "
+        "exact simulator.",
+        "",
+        "| strategy | lambda grid best | matching speed (grid best) | lambda optax | matching speed (optax, exact) "
+        "| matching speed lambda=0 | total time @ ref speed: grid / optax / lambda=0 (s) | paper |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    paper = s["paper_matching_speed_mm_s"]
+    for strat, d in s["results"].items():
+        lines.append(
+            f"| {strat} | {d['lambda_grid_best']:g} | {d['matching_speed_grid_best_mm_s']:.2f} | "
+            f"{d['lambda_optax']:.3g} | {d['matching_speed_optax_mm_s']:.2f} | "
+            f"{d['matching_speed_lambda0_mm_s']:.2f} | {d['total_time_at_reference_grid_best_s']:.1f} / "
+            f"{d['total_time_at_reference_optax_s']:.1f} / {d['total_time_at_reference_lambda0_s']:.1f} "
+            f"(@ {d['reference_speed_mm_s']:g} mm/s) | {strat}NC {paper[strat + 'NC']}, {strat} {paper[strat]} |"
+        )
+    lines.append("")
+    for strat, r in s["matching_speed_range_over_lambda"].items():
+        d = s["results"][strat]
+        gain = d["matching_speed_grid_best_mm_s"] - d["matching_speed_lambda0_mm_s"]
+        lines.append(
+            f"- {strat}: over the lambda grid the mean matching speed ranges {r['min_mm_s']:.2f}-"
+            f"{r['max_mm_s']:.2f} mm/s; the best lambda gains {gain:+.2f} mm/s over GRS-NC (lambda = 0). "
+            f"The paper's cost function gained {paper[strat] - paper[strat + 'NC']:+.2f} mm/s."
+        )
+    lines.append("")
+    return "\n".join(lines)
