@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .simulate import MODES, simulate_beat, simulate_run
+from .simulate import MODES, simulate_beat
 
 CROSSOVERS = ("ox1", "pmx")
 
@@ -165,13 +165,11 @@ def ranks_of(perm):
     return jnp.zeros(n, jnp.int32).at[perm].set(jnp.arange(n, dtype=jnp.int32))
 
 
-def _cut_points(key, n: int):
-    """Two positions a <= b, uniform in [0, n)."""
-    ab = jax.random.randint(key, (2,), 0, n)
-    return jnp.min(ab), jnp.max(ab)
+def _ordered(a, b):
+    return jnp.minimum(a, b), jnp.maximum(a, b)
 
 
-def ox1(key, p1, p2, cuts=None):
+def ox1(p1, p2, a, b):
     """Order crossover (OX1, Davis 1985).
 
     The child keeps ``p1[a..b]`` in place; the other positions, from ``b + 1`` on
@@ -179,14 +177,13 @@ def ox1(key, p1, p2, cuts=None):
     in the kept segment, in that order.
 
     Args:
-        key: PRNG key (the cut points).
         p1, p2: (N,) permutations.
-        cuts: optional (a, b), 0 <= a <= b < N, instead of random cut points.
+        a, b: () cut points in [0, N), either order (the segment is [min, max]).
     Returns:
         (N,) permutation.
     """
     n = p1.shape[0]
-    a, b = _cut_points(key, n) if cuts is None else cuts
+    a, b = _ordered(a, b)
     pos = jnp.arange(n)
     in_seg = (pos >= a) & (pos <= b)
     gene_kept = jnp.zeros(n, bool).at[p1].set(in_seg)
@@ -200,7 +197,7 @@ def ox1(key, p1, p2, cuts=None):
     return jnp.zeros(n, p1.dtype).at[order].set(vals)
 
 
-def pmx(key, p1, p2, cuts=None):
+def pmx(p1, p2, a, b):
     """Partially mapped crossover (PMX, Goldberg & Lingle 1985).
 
     The child keeps ``p1[a..b]``; every other position ``i`` takes ``g = p2[i]``,
@@ -210,50 +207,50 @@ def pmx(key, p1, p2, cuts=None):
     Args / Returns: as :func:`ox1`.
     """
     n = p1.shape[0]
-    a, b = _cut_points(key, n) if cuts is None else cuts
+    a, b = _ordered(a, b)
     pos = jnp.arange(n)
     in_seg = (pos >= a) & (pos <= b)
     pos1 = ranks_of(p1)  # position of each gene in p1
-    gene_in_seg = in_seg[pos1]
-    step = jnp.where(gene_in_seg, p2[pos1], pos)  # one mapping step; fixed outside
-    for _ in range(max(1, math.ceil(math.log2(n)))):  # step^(2^k), chains are < N long
+    step = jnp.where(in_seg[pos1], p2[pos1], pos).astype(p1.dtype)  # one mapping step; fixed outside
+    for _ in range(max(1, math.ceil(math.log2(n)))):  # step^(2^k): chains are shorter than N
         step = step[step]
     return jnp.where(in_seg, p1, step[p2]).astype(p1.dtype)
 
 
-def swap_mutation(key, perm):
-    """Swap the genes at two random positions (possibly the same one)."""
-    n = perm.shape[0]
-    i, j = jax.random.randint(key, (2,), 0, n)
+def swap_mutation(perm, i, j):
+    """Swap the genes at positions ``i`` and ``j`` (a no-op if equal)."""
     return perm.at[i].set(perm[j]).at[j].set(perm[i])
 
 
-def inversion_mutation(key, perm, cuts=None):
-    """Reverse the segment ``perm[a..b]`` between two random positions."""
-    n = perm.shape[0]
-    a, b = _cut_points(key, n) if cuts is None else cuts
-    pos = jnp.arange(n)
-    src = jnp.where((pos >= a) & (pos <= b), a + b - pos, pos)
-    return perm[src]
+def inversion_mutation(perm, a, b):
+    """Reverse the segment ``perm[min(a,b) .. max(a,b)]``."""
+    a, b = _ordered(a, b)
+    pos = jnp.arange(perm.shape[0])
+    return perm[jnp.where((pos >= a) & (pos <= b), a + b - pos, pos)]
 
 
 CROSSOVER_FNS = {"ox1": ox1, "pmx": pmx}
 
 
-def tournament(key, fitness, n_winners: int, size: int):
-    """``n_winners`` tournament winners (indices), each the fittest of ``size`` draws."""
-    idx = jax.random.randint(key, (n_winners, size), 0, fitness.shape[0])
-    return jnp.take_along_axis(idx, jnp.argmin(fitness[idx], axis=1)[:, None], axis=1)[:, 0]
+def _below(bits, n):
+    """Integers uniform in [0, n) from uint32 bits (modulo bias < n / 2^32)."""
+    return (bits % jnp.uint32(n)).astype(jnp.int32)
+
+
+def _unit(bits):
+    """Floats uniform in [0, 1) from uint32 bits (24-bit resolution)."""
+    return (bits >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
 
 
 # ---------------------------------------------------------------------------------
 # init / ask / tell (evosax shape)
 # ---------------------------------------------------------------------------------
 def init(key, n_items: int, config: GAConfig, seeds=None, dtype=jnp.float32) -> GAState:
-    """Initial state: ``pop_size`` random permutations, the first rows replaced by
-    ``seeds`` (S, N) if given. Fitness (``dtype``) is +inf until :func:`tell`."""
-    pop = jax.vmap(lambda k: jax.random.permutation(k, n_items))(jax.random.split(key, config.pop_size))
-    pop = pop.astype(jnp.int32)
+    """Initial state: ``pop_size`` uniform random permutations (argsort of random
+    bits), the first rows replaced by ``seeds`` (S, N) if given. Fitness (``dtype``)
+    is +inf until :func:`tell`."""
+    bits = jax.random.bits(key, (config.pop_size, n_items), jnp.uint32)
+    pop = jnp.argsort(bits, axis=1, stable=True).astype(jnp.int32)
     if seeds is not None:
         pop = pop.at[: seeds.shape[0]].set(seeds.astype(jnp.int32))
     return GAState(
@@ -267,22 +264,30 @@ def init(key, n_items: int, config: GAConfig, seeds=None, dtype=jnp.float32) -> 
 
 def ask(key, state: GAState, config: GAConfig):
     """The next population (P, N): the ``elite`` best of ``state`` (rows 0 .. elite-1,
-    unchanged) and ``P - elite`` children (tournament, crossover, swap, inversion).
+    unchanged) and ``P - elite`` children.
 
+    Each child: two tournament winners (``tournament_size`` draws each, with
+    replacement, the fittest wins), crossover with probability ``crossover_rate``
+    (else a copy of the first winner), then a swap with probability ``swap_rate`` and
+    an inversion with probability ``inversion_rate``. All random numbers of a
+    generation come from one ``jax.random.bits`` call (one PRNG kernel to compile).
     ``state`` must come from :func:`tell` (population sorted by fitness).
     """
-    pop = state.population
-    n_child = config.pop_size - config.elite
-    k_sel, k_cx, k_do, k_sw, k_inv = jax.random.split(key, 5)
-    winners = tournament(k_sel, state.fitness, 2 * n_child, config.tournament_size)
-    p1, p2 = pop[winners[:n_child]], pop[winners[n_child:]]
-    do = jax.random.uniform(k_do, (3, n_child))
-    cross = jax.vmap(CROSSOVER_FNS[config.crossover])(jax.random.split(k_cx, n_child), p1, p2)
-    child = jnp.where((do[0] < config.crossover_rate)[:, None], cross, p1)
-    swapped = jax.vmap(swap_mutation)(jax.random.split(k_sw, n_child), child)
-    child = jnp.where((do[1] < config.swap_rate)[:, None], swapped, child)
-    inverted = jax.vmap(inversion_mutation)(jax.random.split(k_inv, n_child), child)
-    child = jnp.where((do[2] < config.inversion_rate)[:, None], inverted, child)
+    pop, fit = state.population, state.fitness
+    npop, n = pop.shape
+    n_child, ts = config.pop_size - config.elite, config.tournament_size
+    bits = jax.random.bits(key, (n_child, 2 * ts + 9), jnp.uint32)
+    draws = _below(bits[:, : 2 * ts], npop).reshape(n_child, 2, ts)
+    winners = jnp.take_along_axis(draws, jnp.argmin(fit[draws], axis=2)[..., None], axis=2)[..., 0]
+    p1, p2 = pop[winners[:, 0]], pop[winners[:, 1]]
+    cut = _below(bits[:, 2 * ts: 2 * ts + 6], n)
+    u = _unit(bits[:, 2 * ts + 6:])
+    cross = jax.vmap(CROSSOVER_FNS[config.crossover])(p1, p2, cut[:, 0], cut[:, 1])
+    child = jnp.where((u[:, 0] < config.crossover_rate)[:, None], cross, p1)
+    swapped = jax.vmap(swap_mutation)(child, cut[:, 2], cut[:, 3])
+    child = jnp.where((u[:, 1] < config.swap_rate)[:, None], swapped, child)
+    inverted = jax.vmap(inversion_mutation)(child, cut[:, 4], cut[:, 5])
+    child = jnp.where((u[:, 2] < config.inversion_rate)[:, None], inverted, child)
     return jnp.concatenate([pop[: config.elite], child], axis=0)
 
 
@@ -305,32 +310,34 @@ def tell(population, fitness, state: GAState, config: GAConfig) -> GAState:
 # ---------------------------------------------------------------------------------
 # fitness and planning of one beat
 # ---------------------------------------------------------------------------------
-def plan_fitness(perm, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None):
+def plan_fitness(perm, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None, wait: bool = True):
     """Fitness of one plan: the simulated beat time plus ``miss_penalty_s`` per lost item.
 
     Args:
         perm: (N,) item index per pick rank.
         items_xy: (N, 2) items at t = 0 of the run's clock, mm.
+        wait: static; ``False`` skips the simulator's waiting pass (valid when every
+            item is inside the workspace at ``t0``: single beats).
     Returns:
         () fitness in s (the params' float dtype).
     """
     res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks_of(perm),
-                        unroll=config.unroll)
+                        unroll=config.unroll, wait=wait)
     return res.beat_time_s + config.miss_penalty_s * res.misses.astype(res.beat_time_s.dtype)
 
 
-def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None):
+def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None, wait: bool = True):
     """(2, N) seed plans: the FS order (identity: items are numbered by x ascending)
     and the greedy (eq. 11) pick sequence, its lost items appended by index."""
     n = items_xy.shape[0]
-    res = simulate_beat(items_xy, params, "greedy", t0, robot_xy)
+    res = simulate_beat(items_xy, params, "greedy", t0, robot_xy, wait=wait)
     item = res.events.item  # (N,) per slot, -1 where the slot stayed empty
     rank = jnp.arange(n, 2 * n)  # items never picked go after all picked ones
     rank = rank.at[jnp.where(item >= 0, item, n)].set(jnp.arange(n), mode="drop")
     return jnp.stack([jnp.arange(n), jnp.argsort(rank)]).astype(jnp.int32)
 
 
-def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None):
+def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None, wait: bool = True):
     """Plan one beat with the GA. Pure; ``config`` static; vmap it over beats / keys.
 
     Args:
@@ -340,15 +347,17 @@ def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None):
         config: :class:`GAConfig`.
         t0: () when the beat starts, s.
         robot_xy: (2,) robot position at t0 (default ``params.start_xy_mm``).
+        wait: static; ``False`` when every item is inside the workspace at ``t0`` (single
+            beats): the simulator then skips its waiting pass (faster, same result).
     Returns:
         perm (N,) int32 item index per pick rank, best_fitness () s, and
         history (generations,) best-so-far fitness after each generation, s.
     """
     n = items_xy.shape[0]
-    k_init, k_gen = jax.random.split(key)
-    fitness_of = jax.vmap(lambda perm: plan_fitness(perm, items_xy, params, config, t0, robot_xy))
-    seeds = heuristic_seeds(items_xy, params, t0, robot_xy) if config.seed_heuristics else None
-    state = init(k_init, n, config, seeds, params.belt_speed_mm_s.dtype)
+    keys = jax.random.split(key, config.generations + 1)  # [init, generation 1 .. G]
+    fitness_of = jax.vmap(lambda perm: plan_fitness(perm, items_xy, params, config, t0, robot_xy, wait))
+    seeds = heuristic_seeds(items_xy, params, t0, robot_xy, wait) if config.seed_heuristics else None
+    state = init(keys[0], n, config, seeds, params.belt_speed_mm_s.dtype)
     state = tell(state.population, fitness_of(state.population), state, config)
     elite = config.elite
 
@@ -359,7 +368,7 @@ def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None):
         state = tell(pop, fit, state, config)
         return state, state.best_fitness
 
-    state, history = jax.lax.scan(generation, state, jax.random.split(k_gen, config.generations))
+    state, history = jax.lax.scan(generation, state, keys[1:])
     return state.best_member, state.best_fitness, history
 
 
@@ -374,50 +383,76 @@ def check_config(config) -> GAConfig:
     return config.validate()
 
 
-@functools.partial(jax.jit, static_argnames=("config", "mode"))
-def _plan_run(key, layout_xy, params, config: GAConfig, mode: str) -> GAResult:
-    k = layout_xy.shape[0]
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(k))
-    if mode == "single":
-        perm, fit, hist = jax.lax.map(
-            lambda a: plan_beat(a[0], a[1], params, config), (keys, layout_xy),
-            batch_size=min(config.beat_batch, k),
-        )
-        pri = jax.vmap(ranks_of)(perm)
-        res = simulate_run(layout_xy, params, "order", "single", pri, unroll=config.unroll)
-        return GAResult(perm, pri, fit, res.beat_time_s, res.misses, hist)
+def plan_and_replay(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None, wait: bool = True):
+    """Plan one beat (:func:`plan_beat`) and replay the plan with the ``order`` policy.
 
-    # continuous: each beat planned once at its start (t0 = previous beat's end, robot
-    # where it ended), then executed; one clock for the stream (Table 4).
+    Returns:
+        (:class:`GAResult` of one beat (no leading axis), the replay's
+        :class:`deltasort_jax.simulate.BeatResult`).
+    """
+    perm, fit, hist = plan_beat(key, items_xy, params, config, t0, robot_xy, wait)
+    pri = ranks_of(perm)
+    res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=pri, unroll=config.unroll, wait=wait)
+    return GAResult(perm, pri, fit, res.beat_time_s, res.misses, hist), res
+
+
+@functools.cache
+def _single_beat_fn(config: GAConfig):
+    """Per-beat function (key, items (N, 2), params) -> GAResult, for batch_apply
+    (cached per config, so its compiled program is reused)."""
+
+    def fn(key, items_xy, params):
+        return plan_and_replay(key, items_xy, params, config, wait=False)[0]
+
+    return fn
+
+
+@functools.cache
+def _one_beat_fn(config: GAConfig):
+    """Jitted :func:`plan_beat` of one single beat (for latency measurements)."""
+    return jax.jit(lambda key, items_xy, params: plan_beat(key, items_xy, params, config, wait=False))
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _plan_continuous(keys, layout_xy, params, config: GAConfig) -> GAResult:
+    # each beat planned once at its start (t0 = previous beat's end, robot where it
+    # ended), then executed; one clock for the stream (Table 4)
     def one_beat(carry, inp):
         t, robot = carry
-        kb, xy = inp
-        perm, fit, hist = plan_beat(kb, xy, params, config, t0=t, robot_xy=robot)
-        pri = ranks_of(perm)
-        res = simulate_beat(xy, params, "order", t, robot, priority=pri, unroll=config.unroll)
-        return (res.t_end_s, res.robot_xy), GAResult(perm, pri, fit, res.beat_time_s, res.misses, hist)
+        out, res = plan_and_replay(inp[0], inp[1], params, config, t, robot)
+        return (res.t_end_s, res.robot_xy), out
 
     dtype = params.belt_speed_mm_s.dtype
     init_carry = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype))
-    _, out = jax.lax.scan(one_beat, init_carry, (keys, layout_xy))
-    return out
+    return jax.lax.scan(one_beat, init_carry, (keys, layout_xy))[1]
 
 
-def plan_run(key, layout_xy, params, config: GAConfig = GAConfig(), mode: str = "single") -> GAResult:
+@jax.jit
+def _beat_keys(key, k_beats):
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(k_beats)
+
+
+def plan_run(key, layout_xy, params, config: GAConfig = GAConfig(), mode: str = "single",
+             devices: int | None = None) -> GAResult:
     """Plan every beat of a layout with the GA and replay the plans.
 
     Args:
-        key: PRNG key; beat k uses ``fold_in(key, k)``.
+        key: PRNG key; beat k uses ``fold_in(key, k)`` (the same plan whatever the
+            chunking or the number of devices).
         layout_xy: (K, N, 2) items of K beats at t = 0, mm (x ascending per beat).
         params: :class:`deltasort_jax.scene.Params` (unbatched); its dtype is used.
         config: :class:`GAConfig` (``None`` = defaults).
         mode: ``single`` -- beats independent, each from t = 0 at ``start_xy_mm``,
-            planned in parallel; ``continuous`` -- a ``lax.scan`` over beats, each
+            planned ``config.beat_batch`` at a time (vmapped chunks, sharded over
+            ``devices``, default all, by :func:`deltasort_jax.parallel.batch_apply`;
+            one compile whatever K); ``continuous`` -- a ``lax.scan`` over beats, each
             planned at its start (t0 = previous beat's end, robot at its end point).
     Returns:
-        :class:`GAResult`; ``beat_time_s`` and ``misses`` come from replaying
-        ``priority`` with the ``order`` policy (equal to what the GA reported).
+        :class:`GAResult` of numpy arrays; ``beat_time_s`` and ``misses`` come from
+        replaying ``priority`` with the ``order`` policy.
     """
+    from .parallel import batch_apply
+
     config = check_config(config)
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -428,9 +463,19 @@ def plan_run(key, layout_xy, params, config: GAConfig = GAConfig(), mode: str = 
     if shape[1] != n_slots:
         raise ValueError(f"items per beat ({shape[1]}) must equal the number of slots ({n_slots})")
     if np.ndim(params.belt_speed_mm_s) != 0:
-        raise ValueError("params must be unbatched (scalar fields); vmap plan_run to sweep them")
-    dtype = params.belt_speed_mm_s.dtype
-    return _plan_run(key, jnp.asarray(layout_xy, dtype), params, config, mode)
+        raise ValueError("params must be unbatched (scalar fields); vmap plan_beat to sweep them")
+    dtype = np.asarray(params.belt_speed_mm_s).dtype
+    layout = np.asarray(layout_xy, dtype)
+    keys = _beat_keys(key, jnp.arange(shape[0]))
+    if mode == "single":
+        x_max = float(np.asarray(params.x_max_mm))
+        if np.any(layout[..., 0] > x_max):
+            raise ValueError(f"in single mode every item must lie inside the workspace at the beat's "
+                             f"start, x <= x_max_mm = {x_max}; got x up to {layout[..., 0].max()}")
+        return GAResult(*batch_apply(_single_beat_fn(config), (keys, layout), (params,),
+                                     chunk_size=config.beat_batch, devices=devices))
+    out = _plan_continuous(keys, jnp.asarray(layout), params, config)
+    return GAResult(*(np.asarray(a) for a in out))
 
 
 # ---------------------------------------------------------------------------------
@@ -477,7 +522,8 @@ def static_assignment_bound(layout_xy, params) -> np.ndarray:
 # benchmark
 # ---------------------------------------------------------------------------------
 def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, order: str = "bottom_to_top",
-             speed: float = 7.0, numpy_beats: int = 2, numpy_vectorized: bool = True) -> dict:
+             speed: float = 7.0, numpy_beats: int = 2, numpy_vectorized: bool = True,
+             dtype=np.float32) -> dict:
     """Beats planned per second by the JAX GA, beside the NumPy GA on the same beats.
 
     Everything runs in this call on the same random single beats (``seed``): the JAX
@@ -485,7 +531,8 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
     beat (compiled separately), and :mod:`deltasort_jax.ga_reference` with the same
     population, generations and operators on the first ``numpy_beats`` of them
     (float64; the straightforward one-simulation-per-child form, and with
-    ``numpy_vectorized`` also the population-vectorised NumPy form).
+    ``numpy_vectorized`` also the population-vectorised NumPy form). ``dtype`` is the
+    JAX side's float type (float32 by default).
 
     Returns:
         dict: ``policy`` "ga", ``batch``, ``devices``, ``pop_size``, ``generations``,
@@ -506,34 +553,37 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
     config = check_config(config)
     _int_in("batch", batch, 1, 10_000_000)
     _int_in("numpy_beats", numpy_beats, 0, batch)
-    params = make_params(scene, order, speed, dtype=np.float32)
-    layouts = random_beats(jax.random.PRNGKey(seed), scene, batch, dtype=jnp.float32)
+    params = make_params(scene, order, speed, dtype=dtype)
+    layouts = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, batch, dtype=dtype))
     key = jax.random.PRNGKey(seed)
     out: dict[str, Any] = {
         "policy": "ga", "order": order, "belt_speed_mm_s": speed, "batch": batch,
-        "devices": len(jax.devices()), "platform": jax.devices()[0].platform, "dtype": "float32",
+        "devices": len(jax.devices()), "platform": jax.devices()[0].platform, "dtype": np.dtype(dtype).name,
         "pop_size": config.pop_size, "generations": config.generations, "crossover": config.crossover,
         "evaluations_per_beat": config.evaluations_per_beat, "beat_batch": config.beat_batch,
     }
 
+    # compile (and run one chunk), then the whole batch with the compiled program
+    chunk = min(config.beat_batch, batch)
     t0 = time.perf_counter()
-    compiled = _plan_run.lower(key, layouts, params, config=config, mode="single").compile()
-    out["compile_s"] = time.perf_counter() - t0
+    plan_run(key, layouts[:chunk], params, config)
+    t_first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = compiled(key, layouts, params)
-    jax.block_until_ready(res)
+    res = plan_run(key, layouts, params, config)
     wall = time.perf_counter() - t0
+    out["compile_s"] = max(t_first - wall / -(-batch // chunk), 0.0)
     out["beats_per_s"] = batch / wall
     out["seconds_per_beat"] = wall / batch
     out["mean_beat_time_s"] = float(np.mean(res.beat_time_s))
     out["misses"] = int(np.sum(res.misses))
 
-    one = _plan_run.lower(key, layouts[:1], params, config=config, mode="single").compile()
-    jax.block_until_ready(one(key, layouts[:1], params))  # warm
+    # latency of planning one beat (its own compiled program, batch 1)
+    one = _one_beat_fn(config)
+    jax.block_until_ready(one(key, layouts[0], params))
     lat = []
     for i in range(2):
         t0 = time.perf_counter()
-        jax.block_until_ready(one(jax.random.fold_in(key, 1 + i), layouts[:1], params))
+        jax.block_until_ready(one(jax.random.fold_in(key, 1 + i), layouts[0], params))
         lat.append(time.perf_counter() - t0)
     out["single_beat_latency_s"] = min(lat)
 
