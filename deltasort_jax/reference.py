@@ -19,6 +19,12 @@ with pending items, wait for the first pending item to enter and redo (1); (3) p
 the candidate of least cost (positions at the decision time), meet it (eq. 9), dwell,
 carry it to the slot, dwell. A slot without candidate stays empty and the clock is
 unchanged. Pending items left at the end of a beat are lost at the beat's end.
+
+An item counts as entered when ``x0 - v t <= x_max`` *or* ``t`` has reached its entry
+time ``(x0 - x_max) / v``, so an item the robot waited for is inside at that instant
+whatever the rounding. Single beats wait too if an item starts beyond ``x_max``; the
+engine's single mode skips the waiting pass and ``check_layout`` forbids such
+layouts, so on valid single-beat layouts both agree.
 """
 
 from __future__ import annotations
