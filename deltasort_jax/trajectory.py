@@ -199,9 +199,8 @@ def move_peaks(start_xy, end_xy, params: Params, work_z_mm, kin: Kin, n_points: 
 
     The move is sampled on ``5 * max(2, n_points // 5)`` times: the same number in
     each of its five segments (uniform in time, from just after the segment's start to
-    just before its end), so the short
-    corner arcs, where the centripetal acceleration ``v^2 / R`` peaks, are always
-    sampled. A move with a sharp corner (effective corner radius 0: ``R = 0`` or
+    just before its end), so the short corner arcs, where the centripetal
+    acceleration ``v^2 / R`` peaks, are always sampled. A move with a sharp corner (effective corner radius 0: ``R = 0`` or
     ``d = 0``) changes direction at non-zero speed; its acceleration is unbounded and
     reported as ``inf``.
     """

@@ -269,3 +269,15 @@ def test_cli__trajectory_workspace_and_joint_report_end_to_end(tmp_path, capsys)
     assert "policy" in capsys.readouterr().err
     assert main(["trajectory", "--events", str(tmp_path / "none.csv"), "--out", str(out)]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_event_logs_of_any_length__reuse_one_compiled_program():
+    _, _, ev = _run("single", beats=2)
+    moves = tr.moves_from_events(ev, SCENE)
+    short = tr.Moves(*(f[:7] for f in moves))
+    tr.sample_moves(short, SCENE, 0.01)
+    tr.events_peaks(short, SCENE, 64)
+    sizes = tr._sample_chunk._cache_size(), tr._peaks_jit._cache_size()
+    tr.sample_moves(moves, SCENE, 0.003)
+    tr.events_peaks(moves, SCENE, 64)
+    assert (tr._sample_chunk._cache_size(), tr._peaks_jit._cache_size()) == sizes
