@@ -111,7 +111,7 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     _atomic_write(Path(path), lambda fh: fh.write(text), mode="w")
 
 
-def atomic_write_csv(path: str | Path, df, float_format: str = "%.6g") -> None:
+def atomic_write_csv(path: str | Path, df, float_format: str = "%.10g") -> None:
     """Write a DataFrame as CSV atomically."""
     atomic_write_text(path, df.to_csv(index=False, float_format=float_format, lineterminator="\n"))
 

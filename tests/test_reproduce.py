@@ -1,0 +1,109 @@
+"""``deltasort reproduce`` end to end on a hidden tiny pipeline (the GA included): the
+CSVs, REPORT.md naming every number of the paper's Tables 2-4, and manifest.json."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from deltasort_jax.cli import build_parser, main
+from deltasort_jax.tables import PAPER_MATCHING_SPEED, ga_available, paper_table
+
+REPO = Path(__file__).resolve().parents[1]
+FILES = ["table2_beats.csv", "table2_stats.csv", "table2_samples.csv", "table3.csv", "table3_trend.csv",
+         "table4.csv", "table4_runs.csv", "matching_speed.csv", "matching_speed_summary.csv",
+         "matching_speed_grid.csv", "REPORT.md", "manifest.json"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    rc = main(["reproduce", "--tiny", "--steps", "table2,table3,table4,matching-speed", "--out", str(out),
+               "--no-progress", "--no-jax-cache", "--seed", "1"])
+    return rc, out
+
+
+def test_reproduce_tiny__writes_every_table_the_report_and_the_manifest(tiny_run):
+    rc, out = tiny_run
+    assert rc == 0
+    for name in FILES:
+        assert (out / name).exists(), name
+    assert (out / ".cache" / ".gitignore").read_text() == "*\n"
+    stats = pd.read_csv(out / "table2_stats.csv").set_index("strategy")
+    if ga_available():  # GES ran on the GA's planner (2 beats in the tiny pipeline)
+        assert stats.loc["GES1", "n_beats"] == 2 and stats.loc["GES1", "mean_beat_time_s"] > 0
+    else:
+        assert "not available" in stats.loc["GES1", "note"]
+
+
+def test_reproduce_tiny__report_names_every_paper_number(tiny_run):
+    _, out = tiny_run
+    text = (out / "REPORT.md").read_text()
+    numbers = set()
+    for n in (2, 3, 4):
+        t = paper_table(n, as_str=True)
+        for col in t.columns:
+            if col in ("beat", "strategy"):
+                continue
+            numbers.update(v for v in t[col] if v not in ("", "mean", "sd"))
+    numbers.update(f"{v:.2f}" for v in PAPER_MATCHING_SPEED.values())
+    missing = sorted(v for v in numbers if v not in text)
+    assert not missing, missing
+    for phrase in ("What reproduced and what did not", "Table 2", "Table 3", "Table 4", "Matching speed",
+                   "**Why.**"):
+        assert phrase in text
+
+
+def test_reproduce_tiny__manifest_records_configuration_versions_git_and_times(tiny_run):
+    _, out = tiny_run
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["command"].startswith("deltasort reproduce --tiny --seed 1")
+    assert m["seed"] == 1 and m["quick"] is True
+    assert m["sizes"]["table4"] == {"seeds": 4, "beats": 6}
+    assert m["scene"]["a_max_mm_s2"] > 0 and "slots_mm" in m["scene"]
+    for pkg in ("python", "jax", "jaxlib", "numpy", "optax", "pandas", "matplotlib", "scipy"):
+        assert m["versions"][pkg], pkg
+    assert set(m["git"]) >= {"commit", "dirty"}
+    assert m["devices"] and m["platform"] == "cpu"
+    assert [s["step"] for s in m["steps"]] == ["table2", "table3", "table4", "matching-speed"]
+    assert all(s["status"] == "ok" and s["wall_s"] >= 0 for s in m["steps"])
+    assert m["total_wall_s"] >= sum(s["wall_s"] for s in m["steps"])
+
+
+def test_reproduce_tiny__rerun_reuses_every_finished_chunk(tiny_run, monkeypatch):
+    _, out = tiny_run
+    from deltasort_jax import parallel
+
+    def no_compute(*a, **k):
+        raise AssertionError("a finished chunk was recomputed")
+
+    before = pd.read_csv(out / "table4_runs.csv")
+    monkeypatch.setattr(parallel, "batch_apply", no_compute)
+    rc = main(["reproduce", "--tiny", "--steps", "table4,matching-speed", "--out", str(out), "--no-progress",
+               "--no-jax-cache", "--seed", "1"])
+    assert rc == 0
+    pd.testing.assert_frame_equal(pd.read_csv(out / "table4_runs.csv"), before)
+
+
+def test_every_experiment_command__has_help_with_the_common_options():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name in ("table2", "table3", "table4", "matching-speed", "reproduce"):
+        text = sub.choices[name].format_help()
+        for opt in ("--seed", "--out", "--scene", "--no-progress"):
+            assert opt in text, (name, opt)
+    assert "--quick" in sub.choices["reproduce"].format_help()
+    assert "--tiny" not in sub.choices["reproduce"].format_help()
+
+
+def test_experiment_scripts__are_thin_wrappers_of_the_cli():
+    for script in ("table2", "table3", "table4", "matching_speed", "reproduce"):
+        res = subprocess.run([sys.executable, str(REPO / "experiments" / f"{script}.py"), "--help"],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        assert "--out" in res.stdout
