@@ -106,6 +106,18 @@ def _cross_time(x0, params):
     return jnp.where(v > 0, (x0 - params.x_min_mm) / jnp.where(v > 0, v, 1.0), jnp.inf)
 
 
+def first_argmin(values):
+    """Index of the first minimum of a 1-D array (ties -> lowest index).
+
+    Same result as ``jnp.argmin`` for non-NaN input, written as two plain
+    reductions: XLA's CPU backend lowers ``argmin`` to a variadic reduce that does
+    not vectorize, and this form made the whole beat simulation about 2x faster.
+    """
+    n = values.shape[0]
+    first = jnp.min(jnp.where(values == jnp.min(values), jnp.arange(n), n))
+    return jnp.minimum(first, n - 1)
+
+
 def _candidates(t, carry, x0, y0, params):
     """Positions at t, the candidate mask, and the items found lost at t."""
     x = x0 - params.belt_speed_mm_s * t
@@ -155,7 +167,7 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     # 3. the policy's choice, then the two moves
     view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=priority)
     cost = jnp.where(cand, cost_fn(view, params), inf)
-    j = jnp.argmin(cost)
+    j = first_argmin(cost)
     has = cand.any()
 
     item_now = jnp.stack([x[j], y0[j]])
