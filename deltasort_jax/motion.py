@@ -244,13 +244,32 @@ def intercept_time(from_xy, item_xy, params, iterations: int = 6):
     return tau
 
 
+def longest_path_within(tau, v_max_mm_s, a_max_mm_s2):
+    """Inverse of :func:`modified_trapezoid_duration`: the longest path a move covers
+    in ``tau`` seconds (``v_max (tau - T_a)`` if ``tau >= 2 T_a``, else
+    ``k a_max tau^2 / 4``)."""
+    t_a = accel_phase_time(v_max_mm_s, a_max_mm_s2)
+    return jnp.where(tau >= 2.0 * t_a, v_max_mm_s * (tau - t_a), 0.25 * MT_K * a_max_mm_s2 * tau * tau)
+
+
+def longest_distance_for_path(path_mm, h_mm, corner_radius_mm):
+    """Inverse of :func:`bow_path_length` in ``d`` (S(d) is strictly increasing)."""
+    r = jnp.minimum(corner_radius_mm, h_mm)
+    q = path_mm - 2.0 * h_mm  # = d - (4 - pi) min(r, d/2)
+    slope_short = 1.0 - 0.5 * _FOUR_MINUS_PI
+    return jnp.where(q < 2.0 * r * slope_short, q * (1.0 / slope_short), q + _FOUR_MINUS_PI * r)
+
+
 def reachable(from_xy, item_x, item_y, params):
     """Whether each item can still be met inside the workspace (pick x > x_min).
 
     With ``h(tau) = T(S(d(tau))) - tau`` strictly decreasing (contraction), the
     intercept happens before the item reaches ``x_min`` iff the move to the point
     where the item crosses ``x_min`` is shorter than the time the item needs to get
-    there: ``T(S(|(x_min, y) - P|)) * v < x - x_min``. No iteration is needed.
+    there: ``T(S(|(x_min, y) - P|)) * v < x - x_min`` (:func:`reachable_direct`).
+    Since T and S are strictly increasing, this is ``|(x_min, y) - P| < d_lim`` with
+    ``d_lim = S^-1(T^-1((x - x_min) / v))``, compared squared: no square root, no
+    iteration, one pass over the items (the hot path of every step).
 
     Args:
         from_xy: (2,) robot position at the decision time.
@@ -258,6 +277,20 @@ def reachable(from_xy, item_x, item_y, params):
     Returns:
         (N,) bool.
     """
+    v = params.belt_speed_mm_s
+    gap = item_x - params.x_min_mm
+    inv_v = jnp.where(v > 0, 1.0 / jnp.where(v > 0, v, 1.0), jnp.inf)
+    tau = jnp.where(gap > 0, gap * inv_v, 0.0)
+    d_lim = longest_distance_for_path(
+        longest_path_within(tau, params.v_max_mm_s, params.a_max_mm_s2), params.h_mm,
+        params.corner_radius_mm,
+    )
+    d2 = (params.x_min_mm - from_xy[0]) ** 2 + (item_y - from_xy[1]) ** 2
+    return (gap > 0) & (d_lim > 0) & (d2 < d_lim * d_lim)
+
+
+def reachable_direct(from_xy, item_x, item_y, params):
+    """:func:`reachable` written as the comparison of move and arrival times."""
     d_star = _distance(params.x_min_mm, item_y, from_xy[0], from_xy[1])
     t_star = move_duration(d_star, params)
     return (item_x - params.x_min_mm) > params.belt_speed_mm_s * t_star

@@ -247,3 +247,20 @@ def test_reachable__agrees_with_solving_the_intercept_near_x_min(speed):
     np.testing.assert_array_equal(got, want)
     if v > 0:
         assert 0 < want.sum() < n  # both outcomes occur
+
+
+def test_reachable__sqrt_free_form_equals_the_time_comparison():
+    from deltasort_jax.motion import reachable, reachable_direct
+    from deltasort_jax.scene import Scene, make_params
+
+    rng = np.random.default_rng(7)
+    scene = Scene()
+    for v in (0.0, 1e-3, 7.0, 100.0, 1000.0, 2400.0):
+        for radius in (0.0, 20.0, 50.0, 150.0):
+            p = make_params(scene, "bottom_to_top", v, dtype=np.float64, corner_radius_mm=radius)
+            robot = rng.uniform(-400, 400, 2)
+            x = rng.uniform(-400, -400 + max(v, 1.0) * 0.6, 5000)
+            y = rng.uniform(-400, 400, 5000)
+            np.testing.assert_array_equal(
+                np.asarray(reachable(robot, x, y, p)), np.asarray(reachable_direct(robot, x, y, p))
+            )
