@@ -56,8 +56,8 @@ class Scene:
     plate_radius_mm: float = 51.0
     # --- open parameters (MODEL.md) ------------------------------------------------
     # a_max is calibrated so that FS1's mean beat time at 7 mm/s is 28.0 s.
-    a_max_mm_s2: float = 101655.9
-    corner_radius_mm: float = 50.0
+    a_max_mm_s2: float = 88932.1
+    corner_radius_mm: float = 100.0
     pick_dwell_s: float = 0.025
     place_dwell_s: float = 0.025
     start_xy_mm: tuple[float, float] = (0.0, 0.0)
