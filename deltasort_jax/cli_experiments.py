@@ -46,7 +46,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-jax-cache", action="store_true",
                    help="do not cache compiled XLA programs on disk (<out>/.cache/jax)")
     p.add_argument("--chunk-size", type=int, default=None,
-                   help="examples per sweep chunk (default: 2048 single beats, 256 continuous runs)")
+                   help="examples per sweep chunk (default: 2048 single beats, 200 continuous runs)")
 
 
 def add_ga(p: argparse.ArgumentParser) -> None:
@@ -238,17 +238,17 @@ def cmd_matching_speed(args) -> int:
 # ---------------------------------------------------------------------------------
 # sample sizes of the three pipelines (full: the paper's protocol with statistics)
 FULL = {
-    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 32},
+    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 24},
     "table3": {"beats": 1000},
     "table4": {"seeds": 200, "beats": 50},
-    "matching_speed": {"seeds": 200, "beats": 50, "iters": 11, "grid_seeds": 16, "grid_step": 0.1,
+    "matching_speed": {"seeds": 200, "beats": 50, "iters": 10, "grid_seeds": 16, "grid_step": 0.1,
                        "bt_beats": 1000},
 }
 QUICK = {
     "table2": {"beats": 128, "protocol_beats": 10, "ges_beats": 4},
     "table3": {"beats": 128},
     "table4": {"seeds": 16, "beats": 50},
-    "matching_speed": {"seeds": 16, "beats": 50, "iters": 9, "grid_seeds": 4, "grid_step": 0.5,
+    "matching_speed": {"seeds": 16, "beats": 50, "iters": 8, "grid_seeds": 4, "grid_step": 0.5,
                        "bt_beats": 128},
 }
 # a hidden, still smaller pipeline for the test suite
@@ -260,7 +260,7 @@ TINY = {
                        "bt_beats": 12},
 }
 # the GA of --quick: fewer generations (its compile time does not depend on them)
-QUICK_GA = {"pop_size": 20, "generations": 20}
+QUICK_GA = {"pop_size": 20, "generations": 20, "unroll": 1}
 TINY_GA = {"pop_size": 6, "generations": 2}
 STEPS = ("table2", "table3", "table4", "matching-speed", "lambda_search", "bounds", "calibration", "figures")
 
@@ -359,8 +359,8 @@ def register(sub) -> None:
     p.add_argument("--beats", type=int, default=50, help="beats per run (default 50)")
     p.add_argument("--bracket", type=float, nargs=2, default=[4.0, 12.0], metavar=("LO", "HI"),
                    help="bisection bracket, mm/s (default 4 12)")
-    p.add_argument("--iters", type=int, default=11,
-                   help="bisection steps (default 11: tolerance (HI - LO) / 2^11 = 0.004 mm/s)")
+    p.add_argument("--iters", type=int, default=10,
+                   help="bisection steps (default 10: tolerance (HI - LO) / 2^10 = 0.008 mm/s)")
     p.add_argument("--grid-seeds", type=int, default=16,
                    help="streams checked on a speed grid for monotonicity (default 16)")
     p.add_argument("--grid-step", type=float, default=0.1, help="grid step, mm/s (default 0.1)")

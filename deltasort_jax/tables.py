@@ -81,7 +81,7 @@ class Context:
     progress: bool = True
     devices: int | None = None
     chunk_single: int = 2048
-    chunk_continuous: int = 256
+    chunk_continuous: int = 200  # = the default stream count: no padded runs
     chunk_ga: int = 4
     dtype: Any = np.float32
 
@@ -772,7 +772,7 @@ def bisect_matching_speed(ctx: Context, policy: str, strategies, seeds, beats: i
 
 
 def run_matching_speed(ctx: Context, *, seed: int = 0, seeds: int = 200, beats: int = 50,
-                       bracket=(4.0, 12.0), iters: int = 11, grid_seeds: int = 16, grid_step: float = 0.1,
+                       bracket=(4.0, 12.0), iters: int = 10, grid_seeds: int = 16, grid_step: float = 0.1,
                        bt_beats: int = 1000, strategies=MATCHING_STRATEGIES) -> dict:
     """Matching speed per stream and strategy, its distribution, and the paper's estimates.
 
