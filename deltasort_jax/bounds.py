@@ -610,6 +610,8 @@ def summarize(df):
             d[f"gain_{name}_pct"] = [m, lo, hi]
             if name == "ga":
                 d["ga_beats"] = int(sel.sum())
+        d["share_beats_grs_equals_grs_nc"] = float(np.mean(np.isclose(g["bt_greedy_s"], g["bt_greedy_nc_s"],
+                                                                     rtol=0, atol=1e-9)))
         if "bt_lower_bound_s" in g and np.isfinite(g["bt_lower_bound_s"]).all():
             gap = (g["bt_best_known_s"] - g["bt_lower_bound_s"]).to_numpy()
             d["mean_gap_best_known_minus_lb_s"] = float(gap.mean())
@@ -650,6 +652,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     if hist is not None:
         hist.to_csv(out / "bounds_ga_history.csv", index=False, float_format="%.6f")
     summary = {"scene": sc.name, "seed": seed, "quick": quick, "beats": n_beats, "ga_beats": n_ga,
+               "lambda": sc.lambda_,
                "results": summarize(df), "paper_gain_pct": PAPER_GAINS_PCT,
                "wall_s": round(time.perf_counter() - t0, 2)}
     (out / "bounds_summary.json").write_text(json.dumps(summary, indent=2))
@@ -699,7 +702,10 @@ def report_md(out_dir) -> str:
         lines.append(
             f"- Order {tag} at {d['belt_speed_mm_s']:g} mm/s: no pick order can gain more than "
             f"{ub:.2f} % over FS on average in this scene (lower bound), so the paper's GRS{tag} gain of "
-            f"{paper:.2f} % is {verdict} reach; our GRS gains {d['gain_greedy_pct'][0]:.2f} %."
+            f"{paper:.2f} % is {verdict} reach; our GRS gains {d['gain_greedy_pct'][0]:.2f} %. GRS (lambda = "
+            f"{s.get('lambda', 100):g}) and GRS-NC give the same beat time in "
+            f"{100 * d['share_beats_grs_equals_grs_nc']:.0f} % of the beats (f of eq. 12 is 0 for x >= 0, and a "
+            "single beat's items rarely pass x = 0)."
         )
     lines.append("")
     return "\n".join(lines)

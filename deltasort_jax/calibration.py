@@ -378,7 +378,7 @@ def search(base: Scene, seed: int, n_random: int, generations: int, children: in
         top = cands.take(np.argsort(sc)[:elite])
         mu, sd = top.u.mean(0), np.maximum(top.u.std(0), 0.02)
         u = np.clip(mu + sd * rng.standard_normal((children, len(CONT))), 0.0, 1.0)
-        pick = rng.integers(0, elite, children)
+        pick = rng.integers(0, len(top), children)
         mutate = rng.random((4, children)) < 0.1
         kids = Candidates(
             u,
@@ -399,8 +399,8 @@ def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, chi
                     beats: int, fs_range_s=(26.0, 30.0)):
     """How large can the optimal gain over FS get anywhere in the search space?
 
-    Maximises the static-belt optimal-assignment gain (mean of both orders) over the
-    same space, random search + cross-entropy refinement, among scenes whose static
+    Maximises the static-belt optimal-assignment gain (the larger of the two orders')
+    over the same space, random search + cross-entropy refinement, among scenes whose static
     FS beat time is within ``fs_range_s`` (the paper's FS beats take 27-29 s); cheap,
     no simulation (cost matrices and assignments only).
 
@@ -424,10 +424,10 @@ def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, chi
         cands = Candidates.concat(parts)
         g, fs = np.concatenate(gains), np.concatenate(fss)
         ok = (fs.mean(1) >= fs_range_s[0]) & (fs.mean(1) <= fs_range_s[1])
-        obj = np.where(ok, g.mean(1), -np.inf)
+        obj = np.where(ok, g.max(1), -np.inf)
         top = cands.take(np.argsort(-obj)[:elite])
         mu, sd = top.u.mean(0), np.maximum(top.u.std(0), 0.02)
-        pick = rng.integers(0, elite, children)
+        pick = rng.integers(0, len(top), children)
         evaluate(Candidates(np.clip(mu + sd * rng.standard_normal((children, len(CONT))), 0, 1),
                             top.grid[pick], top.major[pick], top.flip[pick], top.fill[pick]))
     return Candidates.concat(parts), np.concatenate(gains), np.concatenate(fss)
@@ -469,8 +469,8 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     generations = generations if generations is not None else (2 if quick else 5)
     children = 16 if quick else 128
     elite = 8 if quick else 24
-    n_beats = beats or (8 if quick else 24)
-    top_k = top_k or (2 if quick else 5)
+    n_beats = beats if beats is not None else (8 if quick else 24)
+    top_k = top_k if top_k is not None else (2 if quick else 5)
     rescore_beats = 24 if quick else 150
     for name, val, lo in (("n_random", n_random, 1), ("generations", generations, 0), ("beats", n_beats, 2),
                           ("top_k", top_k, 1)):
@@ -521,7 +521,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     mg_c, mg_g, mg_fs = max_gain_search(base, seed, 64 if quick else 600, 2 if quick else 4, 16 if quick else 96,
                                         8 if quick else 16, 4 if quick else 8)
     ok = (mg_fs.mean(1) >= 26.0) & (mg_fs.mean(1) <= 30.0)
-    mg_i = int(np.argmax(np.where(ok, mg_g.mean(1), -np.inf))) if ok.any() else int(np.argmax(mg_g.mean(1)))
+    mg_i = int(np.argmax(np.where(ok, mg_g.max(1), -np.inf))) if ok.any() else int(np.argmax(mg_g.max(1)))
     mg_phys = decode(mg_c.take(np.array([mg_i])), base.h_mm)
     mg_scene = candidate_scene(mg_phys, 0, base, name="max_gain")
     # re-measure the chosen one on the fresh beats, with the simulated GRS as well
@@ -530,6 +530,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     (out / "max_gain.toml").write_text(scene_toml(mg_scene, mg_phys, 0, math.nan, math.nan, seed).replace(
         "fitted to Tables 2-3", "of largest static optimal gain over FS (not a fit)"))
     targets = paper_targets()
+    summary_kin = {name: _kinematic_check(sc_) for name, sc_ in (("best_fit", best_scene), ("max_gain", mg_scene))}
     summary = {
         "seed": seed, "quick": quick, "candidates": int(len(cands)), "beats_search": n_beats,
         "beats_rescore": rescore_beats, "bounds": BOUNDS_TEXT, "sigma": SIGMA,
@@ -553,11 +554,29 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
             "scene": _jsonable(mg_scene.to_dict()),
         },
         "paper_gain_pct": {"GRS1": 5.18, "GES1": 9.87, "GRS2": 10.32, "GES2": 10.61},
+        "kinematic_check": summary_kin,
         "wall_s": {"search": round(t_search, 2), "rescore": round(t_rescore, 2),
                    "total": round(time.perf_counter() - t0, 2)},
     }
     (out / "calibration_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _kinematic_check(scene: Scene) -> str:
+    """Are all slots, the item band's corners and O reachable by the Delta robot of Table 1
+    (inverse kinematics at the working height, :func:`deltasort_jax.kinematics.check_points`)?"""
+    try:
+        from .kinematics import check_points
+    except ImportError:
+        return "not checked (no kinematics module)"
+    band = [(x, y) for x in (scene.x_min_mm, scene.x_max_mm) for y in (scene.belt_y_min_mm, scene.belt_y_max_mm)]
+    xy = np.concatenate([scene.slots(o) for o in ORDERS] + [np.asarray(band), np.asarray([scene.start_xy_mm])])
+    pts = np.concatenate([xy, np.full((len(xy), 1), scene.work_z_mm)], axis=1)
+    try:
+        check_points(pts, scene, what="scene point")
+    except ValueError as exc:
+        return f"not reachable: {exc}"
+    return "all slots, item-band corners and O reachable (IK at work_z_mm)"
 
 
 def _jsonable(d):

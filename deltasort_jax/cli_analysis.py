@@ -122,12 +122,12 @@ def register(sub) -> None:
                                    "scored again exactly. Writes lambda_grid.csv, lambda_runs.csv, "
                                    "lambda_tuning.csv, lambda_summary.json.")
     _common(p)
-    p.add_argument("--beats", type=int, default=None, help="beats per continuous run (default 50; quick 20)")
+    p.add_argument("--beats", type=int, default=None, help="beats per continuous run (default 50; quick 12)")
     p.add_argument("--seeds", type=int, default=None, help="random streams (default 3; quick 2)")
     p.add_argument("--speeds", default=None, help="belt speeds 'start:stop:step' or a comma list "
-                                                  "(default 6.5:8.9:0.1; quick 6.5:8.5:0.2)")
+                                                  "(default 6.8:8.4:0.05; quick 7.0:8.5:0.3)")
     p.add_argument("--lambdas", default=None, help="comma list (default 0,1,3,10,30,100,300,1000,3000)")
-    p.add_argument("--steps", type=int, default=None, help="Adam steps (default 30; quick 8)")
+    p.add_argument("--steps", type=int, default=None, help="Adam steps (default 30; quick 4)")
     p.set_defaults(func=cmd_tune_lambda)
 
     p = sub.add_parser("bound", help="exact static optimum, moving-belt achievable schedule and lower bound",

@@ -229,10 +229,10 @@ def lambda_sensitivity(grid, path: Path):
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     ax = axes[-1]
-    for strat in strats:
+    for k, strat in enumerate(strats):
         per = grid[grid["strategy"] == strat].groupby("lambda")[
             ["matching_speed_mean_mm_s", "matching_speed_min_mm_s", "matching_speed_max_mm_s"]].first()
-        x = np.where(per.index.to_numpy() == 0, 0.3, per.index.to_numpy())
+        x = np.where(per.index.to_numpy() == 0, 0.3, per.index.to_numpy()) * 1.12**k  # offset: no overlap
         ax.errorbar(x, per["matching_speed_mean_mm_s"],
                     yerr=[per["matching_speed_mean_mm_s"] - per["matching_speed_min_mm_s"],
                           per["matching_speed_max_mm_s"] - per["matching_speed_mean_mm_s"]],
@@ -280,7 +280,8 @@ def ga_convergence(hist, path: Path, refs=None):
             ax.axhline(opt, color=c, ls="--", lw=1, label=f"optimal assignment, {order} (mean)")
     ax.set(xlabel="generation", ylabel="best beat time so far (s)",
            title="GA convergence (blue: bottom_to_top, red: top_to_bottom; static belt)")
-    ax.legend(fontsize=7)
+    if refs:
+        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -308,7 +309,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
-    n_beats = beats or (16 if quick else 100)
+    n_beats = beats if beats is not None else (16 if quick else 100)
     notes, files = {}, []
     bar = tqdm(total=6, desc="figures", disable=not progress, leave=False)
 

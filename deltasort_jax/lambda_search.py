@@ -541,8 +541,10 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     ``lambda_summary.json`` in ``out_dir``.
 
     Args:
-        quick: 20-beat runs, 2 streams, 4 lambdas, 11 speeds, 8 tuner steps (else 50
-            beats, 3 streams, 9 lambdas, 25 speeds 6.5-8.9 mm/s, 30 steps).
+        quick: 12-beat runs, 2 streams, 4 lambdas, 6 speeds 7.0-8.5 mm/s, 4 tuner steps
+            (else 50 beats, 3 streams, 9 lambdas, 33 speeds 6.8-8.4 mm/s, 30 steps). The
+            tuner scores GRS-NC's matching speed and the next grid speed (where items are
+            missed and lambda matters) on the first two streams.
         seed: stream seeds ``fold_in(PRNGKey(seed), s)``.
         scene: scene file or preset name (default ``paper``).
     """
@@ -550,12 +552,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
-    n_beats = beats or (20 if quick else 50)
-    n_seeds = seeds or (2 if quick else 3)
+    n_beats = beats if beats is not None else (12 if quick else 50)
+    n_seeds = seeds if seeds is not None else (2 if quick else 3)
     lams = tuple(float(x) for x in (lambdas if lambdas is not None else (LAMBDAS_QUICK if quick else LAMBDAS_FULL)))
     spd = np.round(np.asarray(speeds if speeds is not None else
-                              (np.arange(6.5, 8.51, 0.2) if quick else np.arange(6.5, 8.91, 0.1)), float), 4)
-    n_steps = steps or (8 if quick else 30)
+                              (np.arange(7.0, 8.51, 0.3) if quick else np.arange(6.8, 8.41, 0.05)), float), 4)
+    n_steps = steps if steps is not None else (4 if quick else 30)
     for name, val, lo in (("beats", n_beats, 2), ("seeds", n_seeds, 1), ("steps", n_steps, 1)):
         if val < lo:
             raise ValueError(f"{name} must be >= {lo}, got {val}")
@@ -575,10 +577,10 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         ms0 = table[(table["strategy"] == strat) & (table["lambda"] == 0.0)]["matching_speed_mean_mm_s"].iloc[0]
         ms0 = float(spd[0]) if not np.isfinite(ms0) else float(ms0)
         i0 = int(np.argmin(np.abs(spd - ms0)))
-        tune_speeds[o] = [float(spd[i]) for i in sorted({max(i0 - 1, 0), i0, min(i0 + 1, len(spd) - 1)})]
+        tune_speeds[o] = [float(spd[i]) for i in sorted({i0, min(i0 + 1, len(spd) - 1)})]
         grid_best[o] = best_lambda(table, strat)
     lam0 = sc.lambda_ if sc.lambda_ > 0 else 100.0
-    lam_opt, traj = tune_lambda(sc, streams, tune_speeds, lam0, n_steps, n_seeds, progress=progress)
+    lam_opt, traj = tune_lambda(sc, streams, tune_speeds, lam0, n_steps, min(n_seeds, 2), progress=progress)
     import pandas as pd
 
     pd.DataFrame(traj).to_csv(out / "lambda_tuning.csv", index=False, float_format="%.6g")
@@ -594,9 +596,17 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         best = g[g["lambda"] == grid_best[o]]
         nc = g[g["lambda"] == 0.0]
         v_ref = float(min(best["matching_speed_min_mm_s"].iloc[0], tab["matching_speed_min_mm_s"].iloc[0]))
-        def at_ref(t, v=v_ref):
+        # where every lambda has failed on some stream: how many items does each lose?
+        v_top = float(g["matching_speed_max_mm_s"].max())
+        above = spd[spd > v_top + 1e-9]
+        v_above = float(above[0]) if len(above) else math.nan
+
+        def at_ref(t, v=v_ref, col="mean_total_time_s"):
             row = t[np.isclose(t["belt_speed_mm_s"], v)]
-            return float(row["mean_total_time_s"].iloc[0]) if len(row) else math.nan
+            return float(row[col].iloc[0]) if len(row) else math.nan
+
+        over = g[np.isclose(g["belt_speed_mm_s"], v_above)]
+        fewest = float(over.sort_values(["mean_misses", "lambda"])["lambda"].iloc[0]) if len(over) else math.nan
         exact[strat] = {
             "order": o, "lambda_grid_best": grid_best[o], "lambda_optax": lam_opt[o],
             "matching_speed_grid_best_mm_s": float(best["matching_speed_mean_mm_s"].iloc[0]),
@@ -606,6 +616,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
             "total_time_at_reference_grid_best_s": at_ref(best),
             "total_time_at_reference_optax_s": at_ref(tab),
             "total_time_at_reference_lambda0_s": at_ref(nc),
+            "speed_above_reference_mm_s": v_above,
+            "misses_above_reference_grid_best": at_ref(best, v_above, "mean_misses"),
+            "misses_above_reference_optax": at_ref(tab, v_above, "mean_misses"),
+            "misses_above_reference_lambda0": at_ref(nc, v_above, "mean_misses"),
+            "lambda_fewest_misses_above_reference": fewest,
+            "misses_above_reference_fewest": at_ref(g[g["lambda"] == fewest], v_above, "mean_misses"),
             "tuning_speeds_mm_s": tune_speeds[o],
         }
     spread = {}
@@ -660,7 +676,13 @@ def report_md(out_dir) -> str:
         lines.append(
             f"- {strat}: over the lambda grid the mean matching speed ranges {r['min_mm_s']:.2f}-"
             f"{r['max_mm_s']:.2f} mm/s; the best lambda gains {gain:+.2f} mm/s over GRS-NC (lambda = 0). "
-            f"The paper's cost function gained {paper[strat] - paper[strat + 'NC']:+.2f} mm/s."
+            f"The paper's cost function gained {paper[strat] - paper[strat + 'NC']:+.2f} mm/s. Just past every "
+            f"lambda's matching speed ({d['speed_above_reference_mm_s']:g} mm/s) a run misses on average "
+            f"{d['misses_above_reference_lambda0']:.1f} items with lambda = 0, "
+            f"{d['misses_above_reference_grid_best']:.1f} with the grid's best lambda, "
+            f"{d['misses_above_reference_optax']:.1f} with the tuned lambda and "
+            f"{d['misses_above_reference_fewest']:.1f} with lambda = {d['lambda_fewest_misses_above_reference']:g} "
+            "(fewest)."
         )
     lines.append("")
     return "\n".join(lines)
