@@ -20,7 +20,14 @@ executes it. Here:
 * **Shape** after evosax: :func:`init` / :func:`ask` / :func:`tell` with explicit keys
   and the small :class:`GAState`; generations run inside ``lax.scan``; one beat is
   planned by the pure :func:`plan_beat`, which is ``vmap``-ped over beats (and keys)
-  and chunked with ``jax.lax.map(..., batch_size=config.beat_batch)``.
+  in chunks of ``config.beat_batch`` beats by :func:`deltasort_jax.parallel.batch_apply`
+  (one compiled program whatever the number of beats, sharded over all JAX devices:
+  on a CPU expose the cores with ``jax_num_cpu_devices`` / ``deltasort --devices N``).
+* **Cost.** ``pop_size + generations * (pop_size - elite)`` beat simulations per beat
+  (29 500 at the paper's sizes), each a 60-step scan; the elites' fitness is carried
+  over, single beats skip the simulator's waiting pass (``wait=False``: all items are
+  inside the workspace at the beat's start), all random numbers of a generation come
+  from one ``jax.random.bits`` call.
 
 Entry points: :func:`plan_run` (a layout, ``single`` or ``continuous`` mode) and
 :func:`bench_ga` (beats planned per second, beside the NumPy GA of
@@ -57,7 +64,10 @@ class GAConfig:
             Fitness evaluations per beat: ``pop_size + generations * (pop_size - elite)``.
         tournament_size: individuals drawn (with replacement) per tournament; the
             fittest wins.
-        crossover: ``"ox1"`` (order crossover) or ``"pmx"`` (partially mapped).
+        crossover: ``"pmx"`` (partially mapped, the default) or ``"ox1"`` (order
+            crossover). PMX keeps genes at their positions, and a gene's position is
+            (up to lost items) the slot it fills; on 32 beats at 7 mm/s (150
+            generations) PMX planned beats 0.074 +- 0.003 s shorter than OX1.
         crossover_rate: probability that a child is a crossover of two parents
             (otherwise a copy of the first parent).
         swap_rate: probability that a child gets one swap of two random positions.
@@ -67,14 +77,14 @@ class GAConfig:
         seed_heuristics: seed the initial population with the FS order (identity; items
             are x-sorted) and the greedy (eq. 11) order; otherwise random, as in the paper.
         miss_penalty_s: seconds added to the beat time per lost item.
-        beat_batch: beats planned at once (``lax.map`` batch size; bounds memory).
+        beat_batch: beats planned at once (the ``batch_apply`` chunk; bounds memory).
         unroll: ``lax.scan`` unroll of the simulator's slot loop (speed only).
     """
 
     pop_size: int = 100
     generations: int = 300
     tournament_size: int = 3
-    crossover: str = "ox1"
+    crossover: str = "pmx"
     crossover_rate: float = 0.9
     swap_rate: float = 0.3
     inversion_rate: float = 0.3
@@ -82,7 +92,7 @@ class GAConfig:
     seed_heuristics: bool = False
     miss_penalty_s: float = 100.0
     beat_batch: int = 32
-    unroll: int = 4
+    unroll: int = 1
 
     def __post_init__(self) -> None:
         self.validate()
@@ -613,4 +623,49 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
             out["numpy_vectorized_mean_beat_time_s"] = float(np.mean(vec["beat_time_s"]))
             out["ratio_vs_numpy_vectorized"] = out["beats_per_s"] * t_vec / numpy_beats
     out["paper_st_ges1_s"] = 21.26
+    return out
+
+
+def static_gap(scene, n_beats: int = 100, config: GAConfig = GAConfig(), seed: int = 0,
+               order: str = "bottom_to_top") -> dict:
+    """The GA's gap to the exact optimum on a static belt (speed 0), beside FS and greedy.
+
+    Draws ``n_beats`` random single beats (``seed``), plans them with the GA (float64)
+    and compares every planner with :func:`static_assignment_bound`.
+
+    Returns:
+        dict with the mean beat times (``bound_s``, ``ga_s``, ``fs_s``, ``greedy_nc_s``,
+        ``greedy_s``), the GA's mean / max gap to the optimum in % (``ga_gap_pct``,
+        ``ga_gap_max_pct``), FS's (``fs_gap_pct``), the share of beats the GA solved
+        to 1e-6 s (``ga_optimal_share``), and the smallest slack of any planner over the
+        bound (``min_slack_s``, >= 0 up to rounding: nobody beats the optimum).
+    """
+    from .layouts import random_beats
+    from .scene import make_params
+    from .simulate import simulate_run_jit
+
+    config = check_config(config)
+    _int_in("n_beats", n_beats, 1, 10_000_000)
+    with jax.enable_x64(True):
+        params = make_params(scene, order, 0.0, dtype=np.float64)
+        layouts = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, n_beats, dtype=jnp.float64))
+        bound = static_assignment_bound(layouts, params)
+        t0 = time.perf_counter()
+        res = plan_run(jax.random.PRNGKey(seed), layouts, params, config)
+        wall = time.perf_counter() - t0
+        bt = {"ga": np.asarray(res.beat_time_s, np.float64)}
+        for policy in ("fs", "greedy_nc", "greedy"):
+            bt[policy] = np.asarray(simulate_run_jit(layouts, params, policy=policy).beat_time_s)
+    gap = (bt["ga"] - bound) / bound * 100
+    out = {"n_beats": n_beats, "order": order, "pop_size": config.pop_size,
+           "generations": config.generations, "seed_heuristics": config.seed_heuristics,
+           "bound_s": float(bound.mean())}
+    out.update({f"{k}_s": float(v.mean()) for k, v in bt.items()})
+    out["ga_gap_pct"] = float(gap.mean())
+    out["ga_gap_max_pct"] = float(gap.max())
+    out["fs_gap_pct"] = float(((bt["fs"] - bound) / bound * 100).mean())
+    out["greedy_gap_pct"] = float(((bt["greedy"] - bound) / bound * 100).mean())
+    out["ga_optimal_share"] = float(np.mean(bt["ga"] - bound < 1e-6))
+    out["min_slack_s"] = float(min((v - bound).min() for v in bt.values()))
+    out["ga_wall_s"] = wall
     return out
