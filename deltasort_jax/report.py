@@ -384,9 +384,9 @@ def _why(out_dir: Path, scene) -> str:
                 f"Measured on FS1's beats: the mean move is {per_move:.0f} mm long, so {100 * fixed_path / per_move:.0f} % "
                 f"of the path and {100 * fixed_share_t:.0f} % of the time per item ({per_item_time:.3f} s) are fixed. "
                 "With the box beside the belt, the horizontal part of a pick-and-place cycle is close to "
-                "separable (item-to-box plus box-to-item), so the order of picking can only shave the small "
-                "remainder: no strategy can gain the paper's 5-10 % unless the geometry makes the choice matter "
-                "more (see the optimal bound and the calibration search below, where available).")
+                "separable (item-to-box plus box-to-item), so the order of picking can only shave the "
+                "remainder, and gains of the paper's 5-10 % need a geometry in which the choice matters "
+                "more; the optimal-bound and calibration sections below (where available) measure that ceiling.")
     return " ".join(text)
 
 
@@ -412,7 +412,8 @@ def report_md(out_dir: str | Path, scene=None, manifest: dict | None = None,
                  f"{', dirty tree' if manifest.get('git', {}).get('dirty') else ''}); scene "
                  f"`{scene.name}`; seed {manifest.get('seed')}; devices: {', '.join(manifest.get('devices', []))}; "
                  f"total wall time {manifest.get('total_wall_s', math.nan):.1f} s. Sample sizes: "
-                 + "; ".join(f"{k} {v}" for k, v in sizes.items()) + ".", ""]
+                 + "; ".join(f"{k}: " + ", ".join(f"{a} {b}" for a, b in v.items()) for k, v in sizes.items())
+                 + ".", ""]
         if manifest.get("quick"):
             head += ["**Quick run:** small samples and a reduced GA; intervals are wide and the numbers are "
                      "indicative only. Run `deltasort reproduce` for the full report.", ""]

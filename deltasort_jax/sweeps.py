@@ -30,7 +30,10 @@ row of any table can be replayed with the ``simulate`` command.
 Cluster use: with ``DELTASORT_DISTRIBUTED=1`` the experiment commands call
 ``jax.distributed.initialize()`` first (coordinator, process count and id from the
 usual ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``
-environment or the cluster's auto-detection), and only process 0 writes files.
+environment or the cluster's auto-detection), and only process 0 writes files. On a
+multi-host mesh ``parallel.batch_apply`` would also have to gather each chunk's
+outputs to every host (``multihost_utils.process_allgather``) before ``np.asarray``;
+a single host with many devices (CPU cores, GPUs) needs nothing more.
 """
 
 from __future__ import annotations

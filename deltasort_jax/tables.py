@@ -308,6 +308,9 @@ def single_beats(ctx: Context, policy: str, strategies, seed: int, n: int, speed
         ``{strategy: {"beat_time_s": (n_speeds, n), "misses": (n_speeds, n),
         "strokes_mm": (n_speeds, n)}}``.
     """
+    # a canonical order of the strategies, so that Table 2 and the matching speed's BT
+    # (same seeds and speed) have the same design and share the cached chunks
+    strategies = sorted(strategies, key=list(STRATEGIES).index)
     orders = [STRATEGIES[s][1] for s in strategies]
     speeds = np.asarray(speeds, dtype=np.float64)
     o_idx = np.array([ORDERS.index(o) for o in orders])
