@@ -610,6 +610,9 @@ def summarize(df):
             d[f"gain_{name}_pct"] = [m, lo, hi]
             if name == "ga":
                 d["ga_beats"] = int(sel.sum())
+                ref = g["bt_opt_exact_s"].to_numpy()[sel]
+                if np.isfinite(ref).all():
+                    d["gain_opt_on_ga_beats_pct"] = mean_ci(gain_pct(fs[sel], ref))[0]
         d["share_beats_grs_equals_grs_nc"] = float(np.mean(np.isclose(g["bt_greedy_s"], g["bt_greedy_nc_s"],
                                                                      rtol=0, atol=1e-9)))
         if "bt_lower_bound_s" in g and np.isfinite(g["bt_lower_bound_s"]).all():
@@ -685,7 +688,10 @@ def report_md(out_dir) -> str:
     ]
     for d in res.values():
         tag = ORDER_TAG[d["order"]]
-        ga = _fmt_ci(d["gain_ga_pct"]) + f" (n={d['ga_beats']})" if "gain_ga_pct" in d else "n/a"
+        ga = "n/a"
+        if "gain_ga_pct" in d:
+            ga = _fmt_ci(d["gain_ga_pct"]) + f" (n={d['ga_beats']}"
+            ga += f"; optimum on them {d['gain_opt_on_ga_beats_pct']:.2f})" if "gain_opt_on_ga_beats_pct" in d else ")"
         best = d.get("gain_opt_exact_pct", d.get("gain_best_known_pct"))
         lines.append(
             f"| {d['order']} | {d['belt_speed_mm_s']:g} | {d['mean_bt_fs_s']:.3f} | "

@@ -38,7 +38,12 @@ to 8.5 mm/s (sigma 0.05 s) -- all on the same random beats for every candidate
 (common random numbers). **Search**: uniform random candidates (the default scene
 included), then cross-entropy refinement (a diagonal Gaussian fitted to the elite
 in the normalised parameter cube, categorical choices resampled from the elite),
-fixed seed; the top candidates are re-scored on fresh, larger samples.
+fixed seed. The robot's joint limits (scene ``max_joint_accel_rad_s2``,
+``max_joint_speed_rad_s``) are a constraint: candidates whose GRS moves exceed them
+(inverse kinematics along every bow of a beat, :func:`joint_peaks`) rank last. Walking down the ranking, candidates whose GRS moves exceed the robot's
+joint speed or acceleration limits (inverse kinematics along every bow,
+:func:`joint_check`) are dropped; the first top-k within the limits and the default
+are re-scored on fresh, larger samples.
 **Reachability**: on a static belt the exact assignment optimum
 (:func:`deltasort_jax.bounds.static_optimum`) bounds every planner's gain over FS.
 """
@@ -53,6 +58,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .bounds import _assign, _bar, _static_costs, fs_beats, single_beats
@@ -283,21 +289,101 @@ def candidate_layouts(unit_layout, phys: dict, scene: Scene):
 # ---------------------------------------------------------------------------------
 # scoring
 # ---------------------------------------------------------------------------------
-def simulate_candidates(cands: Candidates, unit_layout, base: Scene, speeds=SPEEDS, progress=None):
-    """Beat times (C, strategies, speeds, K) of FS and GRS for both orders."""
+def simulate_candidates(cands: Candidates, unit_layout, base: Scene, speeds=SPEEDS, progress=None,
+                        return_picks: bool = False):
+    """Beat times (C, strategies, speeds, K) of FS and GRS for both orders (and, with
+    ``return_picks``, GRS's pick points (C, orders, N, 2) in the first beat at the
+    middle speed, for :func:`joint_peaks`)."""
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
     phys = decode(cands, base.h_mm)
     lay = candidate_layouts(unit_layout, phys, base).astype(dtype)  # (C, K, N, 2)
     c, k = lay.shape[:2]
     out = np.zeros((c, len(STRATS), len(speeds), k))
+    picks = np.zeros((c, len(ORDERS)) + lay.shape[2:])
     for oi, order in enumerate(ORDERS):
         for vi, v in enumerate(speeds):
             p = candidate_params(phys, order, v, base, dtype)
             pk = jax.tree_util.tree_map(lambda x: np.repeat(x, k, axis=0), p)
             flat = lay.reshape(c * k, *lay.shape[2:])
             out[:, 2 * oi, vi] = fs_beats(flat, pk, progress).beat_time_s.reshape(c, k)
-            out[:, 2 * oi + 1, vi] = single_beats(flat, pk, "greedy", progress=progress).beat_time_s.reshape(c, k)
-    return out
+            gr = single_beats(flat, pk, "greedy", progress=progress)
+            out[:, 2 * oi + 1, vi] = gr.beat_time_s.reshape(c, k)
+            if vi == len(speeds) // 2:
+                picks[:, oi] = gr.pick_xy.reshape(c, k, *lay.shape[2:])[:, 0]
+    return (out, picks) if return_picks else out
+
+
+JOINT_PENALTY = 1.0e4  # added to the score of a candidate beyond the joint limits
+JOINT_CHUNK = 2048  # moves per compiled call of the joint-peak program
+JOINT_POINTS = 16  # samples per move (3 per bow segment)
+
+
+@functools.cache
+def _joint_fn():
+    from .bounds import analysis_jit
+    from .trajectory import move_peaks
+
+    def one(a, b, p, z, kin):
+        pk = move_peaks(a, b, p, z, kin, JOINT_POINTS)
+        return jnp.max(pk.accel), jnp.max(pk.speed), pk.reachable
+
+    return analysis_jit(jax.vmap(one, in_axes=(0, 0, 0, None, None)))
+
+
+def joint_peaks(cands: Candidates, picks, base: Scene, speed: float = 7.0):
+    """Peak joint acceleration (rad/s^2) and speed (rad/s) of GRS's moves per candidate.
+
+    The 2N moves of one beat per order (O -> pick 1 -> slot 1 -> pick 2 -> ...), each
+    sampled by :func:`deltasort_jax.trajectory.move_peaks` (inverse kinematics along
+    the bow with exact derivatives) with the candidate's motion law; one compiled
+    program for every candidate.
+
+    Args:
+        picks: (C, orders, N, 2) pick points from :func:`simulate_candidates`.
+    Returns:
+        accel (C,), speed (C,), reachable (C,) bool; NaN / True where the trajectory
+        module is not installed.
+    """
+    c = len(cands)
+    try:
+        from .kinematics import make_kin
+    except ImportError:
+        return np.full(c, np.nan), np.full(c, np.nan), np.ones(c, bool)
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    phys = decode(cands, base.h_mm)
+    starts, ends, plist = [], [], []
+    for oi, order in enumerate(ORDERS):
+        p = candidate_params(phys, order, speed, base, dtype)
+        slots = np.asarray(p.slots_mm)
+        prev = np.concatenate([np.asarray(p.start_xy_mm)[:, None], slots[:, :-1]], axis=1)
+        pk = np.asarray(picks[:, oi], dtype)
+        starts.append(np.stack([prev, pk], 2).reshape(c, -1, 2))  # pick move, place move, ...
+        ends.append(np.stack([pk, slots], 2).reshape(c, -1, 2))
+        plist.append(p)
+    m = starts[0].shape[1]  # moves per beat
+    n_ord = len(ORDERS)
+    a = np.concatenate(starts, 1).reshape(-1, 2)  # (C * orders * m, 2), candidate-major
+    b = np.concatenate(ends, 1).reshape(-1, 2)
+    cand_of = np.repeat(np.arange(c), n_ord * m)
+    order_of = np.tile(np.repeat(np.arange(n_ord), m), c)
+    stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *plist)  # (orders, C, ...)
+    params = jax.tree_util.tree_map(lambda x: np.asarray(x)[order_of, cand_of], stacked)
+    ok = np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)  # an empty slot has NaN picks
+    a, b = np.where(ok[:, None], a, 0.0).astype(dtype), np.where(ok[:, None], b, 1.0).astype(dtype)
+    kin = make_kin(base, dtype)
+    z = np.asarray(base.work_z_mm, dtype)
+    fn = _joint_fn()
+    total = len(a)
+    acc, spd, reach = np.zeros(total), np.zeros(total), np.ones(total, bool)
+    for lo in range(0, total, JOINT_CHUNK):
+        idx = np.minimum(np.arange(lo, lo + JOINT_CHUNK), total - 1)
+        part = jax.tree_util.tree_map(lambda x, idx=idx: x[idx], params)
+        r = fn(a[idx], b[idx], part, z, kin)
+        n = min(JOINT_CHUNK, total - lo)
+        acc[lo:lo + n], spd[lo:lo + n], reach[lo:lo + n] = (np.asarray(x)[:n] for x in r)
+    per = lambda x: x.reshape(c, n_ord * m)
+    return (per(np.where(ok, acc, 0.0)).max(1), per(np.where(ok, spd, 0.0)).max(1),
+            per(reach | ~ok).all(1))
 
 
 def stats_of(bt, speeds=SPEEDS):
@@ -353,7 +439,12 @@ def static_gain(cands: Candidates, unit_layout, base: Scene, return_fs: bool = F
 # ---------------------------------------------------------------------------------
 def search(base: Scene, seed: int, n_random: int, generations: int, children: int, elite: int,
            beats: int, progress: bool = False):
-    """Random search + cross-entropy refinement. Returns (candidates, scores, stats, stage)."""
+    """Random search + cross-entropy refinement. Returns (candidates, scores, stats, stage).
+
+    A candidate whose GRS moves (one beat per order, :func:`joint_peaks`) exceed the
+    robot's joint acceleration or speed limit gets :data:`JOINT_PENALTY` added to its
+    score, so every candidate within the limits ranks before every one beyond them.
+    """
     from .layouts import random_beats
 
     rng = np.random.default_rng(seed)
@@ -363,11 +454,14 @@ def search(base: Scene, seed: int, n_random: int, generations: int, children: in
     parts, scores, stage, all_stats = [], [], [], []
 
     def evaluate(c: Candidates, tag: int):
-        bt = simulate_candidates(c, unit, base, progress=bar)
+        bt, picks = simulate_candidates(c, unit, base, progress=bar, return_picks=True)
         st = stats_of(bt)
         sc, _ = score_of(st)
+        acc, spd, reach = joint_peaks(c, picks, base)
+        ok = reach & ~(acc > base.max_joint_accel_rad_s2) & ~(spd > base.max_joint_speed_rad_s)
+        st["joint"] = {"accel": acc, "speed": spd, "ok": ok}
         parts.append(c)
-        scores.append(sc)
+        scores.append(np.where(ok, sc, sc + JOINT_PENALTY))  # feasible candidates rank first
         stage.append(np.full(len(c), tag))
         all_stats.append(st)
 
@@ -392,6 +486,7 @@ def search(base: Scene, seed: int, n_random: int, generations: int, children: in
     cands = Candidates.concat(parts)
     stats = {s: {k: np.concatenate([st[s][k] for st in all_stats]) for k in ("mean", "sd", "delta")}
              for s in STRATS}
+    stats["joint"] = {k: np.concatenate([st["joint"][k] for st in all_stats]) for k in ("accel", "speed", "ok")}
     return cands, np.concatenate(scores), stats, np.concatenate(stage)
 
 
@@ -488,11 +583,26 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     for s in STRATS:
         for k in ("mean", "sd", "delta"):
             df[f"{s}_{k}_s"] = stats[s][k]
+    df["joint_accel_peak_rad_s2"] = stats["joint"]["accel"]
+    df["joint_speed_peak_rad_s"] = stats["joint"]["speed"]
+    df["within_joint_limits"] = stats["joint"]["ok"]
     df.sort_values("rank").to_csv(out / "calibration.csv", index=False, float_format="%.6g")
 
-    # re-score the top k and the default (candidate 0) on fresh, larger samples
-    top = np.argsort(scores, kind="stable")[:top_k]
-    sel = np.concatenate([[0], top[top != 0]])
+    # the joint limits of the Delta robot (Table 1 arms, scene's joint speed / acceleration
+    # limits): walk down the ranking and keep the first top_k candidates within them
+    ranked = np.argsort(scores, kind="stable")
+    joint = {}
+    top = []
+    for ci in ranked[: (8 if quick else 60)]:
+        if ci == 0:
+            continue
+        joint[int(ci)] = joint_check(candidate_scene(phys, int(ci), base), beats=2 if quick else 4, seed=seed)
+        if joint[int(ci)]["ok"]:
+            top.append(int(ci))
+        if len(top) == top_k:
+            break
+    joint[0] = joint_check(base, beats=2 if quick else 4, seed=seed)
+    sel = np.asarray([0] + top, dtype=int)
     sc2, res2, st2, bt2, speeds2, unit2 = rescore(cands.take(sel), base, seed, rescore_beats, progress)
     gains = static_gain(cands.take(sel), unit2, base)
     t_rescore = time.perf_counter() - t0 - t_search
@@ -502,6 +612,9 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     rows = []
     for j, ci in enumerate(sel):
         r = {"candidate": int(ci), "is_default": bool(ci == 0), "search_score": float(scores[ci]),
+             "search_rank": int(rank[ci]), "joint_ok": joint[int(ci)]["ok"],
+             "max_joint_accel_rad_s2": joint[int(ci)]["max_joint_accel_rad_s2"],
+             "max_joint_speed_rad_s": joint[int(ci)]["max_joint_speed_rad_s"],
              "rescore": float(sc2[j]), "static_opt_gain1_pct": float(gains[j, 0]),
              "static_opt_gain2_pct": float(gains[j, 1])}
         r.update({f"res_{n}": float(v) for n, v in zip(RESIDUAL_NAMES, res2[j], strict=True)})
@@ -552,14 +665,41 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
                                            / bt_mg[0, 2 * i, 0].mean() * 100) for i, o in enumerate(("1", "2"))},
             "fs_at_7_s": {o: float(bt_mg[0, 2 * i, 0].mean()) for i, o in enumerate(("1", "2"))},
             "scene": _jsonable(mg_scene.to_dict()),
+            "joint": joint_check(mg_scene, beats=2 if quick else 4, seed=seed),
         },
         "paper_gain_pct": {"GRS1": 5.18, "GES1": 9.87, "GRS2": 10.32, "GES2": 10.61},
         "kinematic_check": summary_kin,
+        "share_within_joint_limits": float(np.mean(stats["joint"]["ok"])),
+        "joint_limit_checked": len(joint) - 1, "joint_limit_failed": int(sum(not v["ok"] for k, v in joint.items() if k)),
+        "best_joint": joint[best_c], "default_joint": joint[0],
         "wall_s": {"search": round(t_search, 2), "rescore": round(t_rescore, 2),
                    "total": round(time.perf_counter() - t0, 2)},
     }
     (out / "calibration_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def joint_check(scene: Scene, beats: int = 4, seed: int = 0) -> dict:
+    """Do GRS's moves in this scene stay within the robot's joint speed and acceleration
+    limits? Peaks over ``beats`` random beats per order at 7 mm/s
+    (:func:`deltasort_jax.trajectory.random_beats_peaks`: inverse kinematics along
+    every bow, exact derivatives). Without the trajectory module: ``ok`` is True and
+    the peaks are NaN (not checked)."""
+    try:
+        from .trajectory import random_beats_peaks
+    except ImportError:
+        return {"ok": True, "max_joint_accel_rad_s2": math.nan, "max_joint_speed_rad_s": math.nan,
+                "checked": False}
+    acc, spd, reach = 0.0, 0.0, True
+    for order in ORDERS:
+        pk, valid, _ = random_beats_peaks(scene, beats, "greedy", order, seed=seed)
+        valid = np.asarray(valid)
+        acc = max(acc, float(np.asarray(pk.accel)[valid].max()))
+        spd = max(spd, float(np.asarray(pk.speed)[valid].max()))
+        reach = reach and bool(np.asarray(pk.reachable)[valid].all())
+    ok = reach and acc <= scene.max_joint_accel_rad_s2 and spd <= scene.max_joint_speed_rad_s
+    return {"ok": bool(ok), "max_joint_accel_rad_s2": acc, "max_joint_speed_rad_s": spd, "reachable": reach,
+            "checked": True}
 
 
 def _kinematic_check(scene: Scene) -> str:
@@ -651,6 +791,15 @@ def report_md(out_dir) -> str:
                          f"{s['best_stats'][st][k]:.2f} |")
     lines.append(f"| weighted squared error | 0 | {s['default_rescore']:.1f} | {s['best_rescore']:.1f} |")
     lines.append("")
+    bj, dj = s["best_joint"], s["default_joint"]
+    lines.append(
+        f"Joint limits: {100 * (1 - s['share_within_joint_limits']):.0f} % of the candidates' GRS moves exceed "
+        "the robot's joint acceleration or speed limits (one beat per order; they rank last). Re-checked on "
+        f"more beats, {s['joint_limit_failed']} of the {s['joint_limit_checked']} best-ranked candidates were "
+        f"dropped; peak joint acceleration {bj['max_joint_accel_rad_s2']:.0f} rad/s^2 in the best fit and "
+        f"{dj['max_joint_accel_rad_s2']:.0f} rad/s^2 in the default (limit "
+        f"{s['best_scene']['max_joint_accel_rad_s2']:.0f}).")
+    lines.append("")
     b = s["best_scene"]
     lines.append(
         f"Best fit (preset `paper_fit`{' = the default' if s['best_is_default'] else ''}): a_max "
@@ -666,8 +815,8 @@ def report_md(out_dir) -> str:
         "",
         f"Reachability: on a static belt the exact optimal assignment gains {dg['1']:.2f} % / {dg['2']:.2f} % "
         f"(orders 1 / 2) over FS in the default scene and {bg['1']:.2f} % / {bg['2']:.2f} % in the best fit. "
-        f"A separate search over the same space ({mg['candidates']} scenes) for the largest optimal gain among "
-        f"scenes whose static FS beat time is {mg['fs_static_range_s'][0]:g}-{mg['fs_static_range_s'][1]:g} s "
+        f"A separate search over the same space ({mg['candidates']} scenes, joint limits not imposed, so the "
+        f"search is the more generous) for the largest optimal gain among scenes whose static FS beat time is {mg['fs_static_range_s'][0]:g}-{mg['fs_static_range_s'][1]:g} s "
         f"found at most {fg['1']:.2f} % / {fg['2']:.2f} % (re-measured on fresh beats; preset `max_gain` in "
         f"the output folder; its GRS gains at 7 mm/s: {mg['grs_gain_at_7_pct']['1']:.2f} % / "
         f"{mg['grs_gain_at_7_pct']['2']:.2f} %). The paper reports GRS {pg['GRS1']} % / {pg['GRS2']} % and GES "

@@ -225,6 +225,9 @@ def lambda_sensitivity(grid, path: Path):
             gl = g[g["lambda"] == lam].sort_values("belt_speed_mm_s")
             ax.plot(gl["belt_speed_mm_s"], gl["success_rate"], marker=".", color=cmap(k / max(len(lams) - 1, 1)),
                     label=f"λ = {lam:g}" + (" (GRS-NC)" if lam == 0 else ""))
+        fail = g[g["success_rate"] < 1.0]["belt_speed_mm_s"]
+        if len(fail):  # zoom on the transition
+            ax.set_xlim(fail.min() - 0.3, min(g["belt_speed_mm_s"].max(), fail.min() + 0.4) + 0.02)
         ax.set(xlabel="belt speed (mm/s)", ylabel="share of runs without a miss", title=f"{strat}: continuous runs")
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
@@ -267,21 +270,28 @@ def matching_speed_fig(ms, path: Path):
 
 
 def ga_convergence(hist, path: Path, refs=None):
-    """Best-so-far GA beat time per generation, per beat (and FS / optimum references)."""
+    """The GA's best-so-far beat time per generation, per beat, as its excess over that
+    beat's exact optimum (``refs``: (order, beat) -> (FS, optimum) beat times) in %, or
+    in seconds when no optimum is known."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for (order, _beat), g in hist.groupby(["order", "beat"]):
-        ax.plot(g["generation"], g["best_fitness_s"], color="tab:red" if order == "top_to_bottom" else "tab:blue",
-                alpha=0.7, lw=1)
-    if refs is not None:
-        for order, (fs, opt) in refs.items():
-            c = "tab:red" if order == "top_to_bottom" else "tab:blue"
-            ax.axhline(fs, color=c, ls=":", lw=1, label=f"FS, {order} (mean)")
-            ax.axhline(opt, color=c, ls="--", lw=1, label=f"optimal assignment, {order} (mean)")
-    ax.set(xlabel="generation", ylabel="best beat time so far (s)",
-           title="GA convergence (blue: bottom_to_top, red: top_to_bottom; static belt)")
+    for (order, beat), g in hist.groupby(["order", "beat"]):
+        c = "tab:red" if order == "top_to_bottom" else "tab:blue"
+        y = g["best_fitness_s"].to_numpy()
+        if refs and (order, beat) in refs:
+            fs, opt = refs[(order, beat)]
+            ax.plot(g["generation"], (y - opt) / opt * 100, color=c, alpha=0.8, lw=1)
+            ax.plot(g["generation"].iloc[[0, -1]], [(fs - opt) / opt * 100] * 2, color=c, ls=":", lw=1)
+        else:
+            ax.plot(g["generation"], y, color=c, alpha=0.8, lw=1)
     if refs:
-        ax.legend(fontsize=7)
+        ax.set_yscale("symlog", linthresh=0.01)
+        ax.set(ylabel="GA best so far above the exact optimum (%)")
+        ax.plot([], [], "k:", label="FS above the optimum (same beat)")
+        ax.legend(fontsize=8)
+    else:
+        ax.set(ylabel="best beat time so far (s)")
+    ax.set(xlabel="generation", title="GA convergence per beat (blue: bottom_to_top, red: top_to_bottom; static belt)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -361,10 +371,8 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         b_path = out / "bounds.csv"
         if b_path.exists():
             b = pd.read_csv(b_path)
-            refs = {}
-            for order, g in hist.groupby("order"):
-                sel = b[(b["order"] == order) & (b["belt_speed_mm_s"] == 0.0) & b["beat"].isin(g["beat"].unique())]
-                refs[order] = (float(sel["bt_fs_s"].mean()), float(sel["bt_opt_exact_s"].mean()))
+            st = b[b["belt_speed_mm_s"] == 0.0]
+            refs = {(r.order, int(r.beat)): (float(r.bt_fs_s), float(r.bt_opt_exact_s)) for r in st.itertuples()}
         notes["ga_convergence"] = f"data from {ga_path.name}"
     elif ga_available() and not quick:
         from .bounds import evaluate_bounds
@@ -373,7 +381,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         n_ga = ga_beats or 3
         lay = random_beats(jax.random.PRNGKey(seed), sc, n_ga, dtype=_dtype())
         b, hist = evaluate_bounds(sc, lay, speeds=(0.0,), ga_beats=n_ga, seed=seed, return_ga_history=True)
-        refs = {o: (float(g["bt_fs_s"].mean()), float(g["bt_opt_exact_s"].mean())) for o, g in b.groupby("order")}
+        refs = {(r.order, int(r.beat)): (float(r.bt_fs_s), float(r.bt_opt_exact_s)) for r in b.itertuples()}
         notes["ga_convergence"] = f"computed: GA (100 x 300) on {n_ga} static beats"
     else:
         notes["ga_convergence"] = ("skipped: " + ("quick mode and no bounds_ga_history.csv" if ga_available()
@@ -384,7 +392,11 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         last = hist.sort_values("generation").groupby(["order", "beat"]).last()["best_fitness_s"]
         notes["ga_final_mean_s"] = {o: float(v) for o, v in last.groupby(level=0).mean().items()}
         if refs:
-            notes["ga_refs_fs_opt_s"] = {o: list(v) for o, v in refs.items()}
+            keys = list(last.index)
+            notes["ga_refs_fs_opt_s"] = {
+                o: [float(np.mean([refs[k][0] for k in keys if k[0] == o and k in refs])),
+                    float(np.mean([refs[k][1] for k in keys if k[0] == o and k in refs]))]
+                for o in last.index.get_level_values(0).unique()}
     bar.update(1)
     bar.close()
     summary = {"scene": sc.name, "seed": seed, "quick": quick, "files": files, "notes": notes,
@@ -419,8 +431,8 @@ def report_md(out_dir) -> str:
         "lambda_sensitivity.png": "Share of continuous runs without a miss vs belt speed for each lambda, and "
                                   "the matching speed vs lambda (from lambda_grid.csv).",
         "matching_speed.png": "Matching speed over random streams per strategy (red stars: the paper).",
-        "ga_convergence.png": "GA best-so-far beat time per generation on static beats, beside the mean FS "
-                              "and exact optimal-assignment beat times of the same beats.",
+        "ga_convergence.png": "GA (paper's 100 x 300) best-so-far beat time per generation on static beats, "
+                              "as its excess over each beat's exact optimal assignment (dotted: FS).",
     }
     for f in s["files"]:
         lines.append(f"- `figures/{f}`: {cap.get(f, '')}")
@@ -430,6 +442,7 @@ def report_md(out_dir) -> str:
     if "ga_final_mean_s" in s["notes"] and "ga_refs_fs_opt_s" in s["notes"]:
         for o, v in s["notes"]["ga_final_mean_s"].items():
             fs, opt = s["notes"]["ga_refs_fs_opt_s"][o]
-            lines.append(f"- GA ({o}): final mean {v:.3f} s vs FS {fs:.3f} s and the optimum {opt:.3f} s.")
+            lines.append(f"- GA ({o}): final mean {v:.3f} s vs FS {fs:.3f} s and the exact optimum {opt:.3f} s "
+                         "on the same beats.")
     lines.append("")
     return "\n".join(lines)
