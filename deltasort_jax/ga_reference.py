@@ -97,6 +97,39 @@ def intercept_time(px, py, ax, ay, p: NpParams, iterations: int = 4):
     return tau
 
 
+def _move_time_scalar(d: float, p: NpParams) -> float:
+    """T(S(d)) of one move, in Python floats."""
+    s = d + 2.0 * p.h - (4.0 - math.pi) * min(p.r, 0.5 * d, p.h)
+    t_a = p.v_max / (K_MT * p.a_max)
+    return s / p.v_max + t_a if s >= p.v_max * t_a else 2.0 * math.sqrt(max(s, 0.0) / (K_MT * p.a_max))
+
+
+def intercept_time_scalar(px: float, py: float, ax: float, ay: float, p: NpParams, iterations: int = 4) -> float:
+    """:func:`intercept_time` for one item, in Python floats (the per-child simulator's
+    hot scalar path: NumPy calls on scalars would cost ~1 us each)."""
+    v, t_a = p.v, p.v_max / (K_MT * p.a_max)
+    slope_s_short = 1.0 - 0.5 * (4.0 - math.pi)
+    r_min = min(p.r, p.h)
+
+    def g_and_slope(tau):
+        x = ax - v * tau
+        d = math.hypot(x - px, ay - py)
+        s = d + 2.0 * p.h - (4.0 - math.pi) * min(p.r, 0.5 * d, p.h)
+        if s >= p.v_max * t_a:
+            g, dg_ds = s / p.v_max + t_a, 1.0 / p.v_max
+        else:
+            g = 2.0 * math.sqrt(max(s, 0.0) / (K_MT * p.a_max))
+            dg_ds = 1.0 / math.sqrt(K_MT * p.a_max * max(s, 1e-12))
+        dd = -v * (x - px) / d if d > 0 else 0.0
+        return g, dg_ds * (slope_s_short if 0.5 * d < r_min else 1.0) * dd
+
+    tau, _ = g_and_slope(0.0)
+    for _ in range(iterations):
+        g, dg = g_and_slope(tau)
+        tau = tau - (g - tau) / (dg - 1.0)
+    return tau
+
+
 def reachable(px, py, x, y, p: NpParams):
     """Whether an item at (x, y) can be met before x_min (the engine's closed form)."""
     d_star = np.sqrt((p.x_min - px) ** 2 + (y - py) ** 2)
@@ -142,6 +175,7 @@ def simulate_beat_np(items_xy, p: NpParams, policy="order", priority=None, t0=0.
     picked = np.full(n, -1)
     t = float(t0)
     rx, ry = (p.start_xy if robot_xy is None else np.asarray(robot_xy, dtype=np.float64)).tolist()
+    slots = p.slots.tolist()
 
     def candidates(t):
         x = x0 - v * t
@@ -162,14 +196,14 @@ def simulate_beat_np(items_xy, p: NpParams, policy="order", priority=None, t0=0.
             x, cand = candidates(t)
             if not cand.any():
                 continue
-        sx, sy = p.slots[i]
+        sx, sy = slots[i]
         cost = np.where(cand, _policy_cost(policy, x, y0, rx, ry, sx, sy, priority, p), np.inf)
         j = int(np.argmin(cost))
-        tau = float(intercept_time(rx, ry, x[j], y0[j], p))
-        pick_x = x[j] - v * tau
-        d2 = math.hypot(sx - pick_x, sy - y0[j])
-        t = t + tau + p.pick_dwell + float(move_time(bow_length(d2, p), p)) + p.place_dwell
-        rx, ry = float(sx), float(sy)
+        xj, yj = float(x[j]), float(y0[j])
+        tau = intercept_time_scalar(rx, ry, xj, yj, p)
+        d2 = math.hypot(sx - (xj - v * tau), sy - yj)
+        t = t + tau + p.pick_dwell + _move_time_scalar(d2, p) + p.place_dwell
+        rx, ry = sx, sy
         taken[j] = True
         picked[i] = j
     lost |= ~(taken | lost)  # still pending at the end: lost at the end of the beat
