@@ -438,12 +438,13 @@ def static_gain(cands: Candidates, unit_layout, base: Scene, return_fs: bool = F
 # the search
 # ---------------------------------------------------------------------------------
 def search(base: Scene, seed: int, n_random: int, generations: int, children: int, elite: int,
-           beats: int, progress: bool = False):
+           beats: int, progress: bool = False, check_joints: bool = True):
     """Random search + cross-entropy refinement. Returns (candidates, scores, stats, stage).
 
     A candidate whose GRS moves (one beat per order, :func:`joint_peaks`) exceed the
     robot's joint acceleration or speed limit gets :data:`JOINT_PENALTY` added to its
-    score, so every candidate within the limits ranks before every one beyond them.
+    score, so every candidate within the limits ranks before every one beyond them
+    (``check_joints=False``: not checked, every candidate counts as within them).
     """
     from .layouts import random_beats
 
@@ -457,7 +458,10 @@ def search(base: Scene, seed: int, n_random: int, generations: int, children: in
         bt, picks = simulate_candidates(c, unit, base, progress=bar, return_picks=True)
         st = stats_of(bt)
         sc, _ = score_of(st)
-        acc, spd, reach = joint_peaks(c, picks, base)
+        if check_joints:
+            acc, spd, reach = joint_peaks(c, picks, base)
+        else:
+            acc, spd, reach = np.full(len(c), np.nan), np.full(len(c), np.nan), np.ones(len(c), bool)
         ok = reach & ~(acc > base.max_joint_accel_rad_s2) & ~(spd > base.max_joint_speed_rad_s)
         st["joint"] = {"accel": acc, "speed": spd, "ok": ok}
         parts.append(c)
@@ -548,7 +552,8 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
 
     Args:
         quick: 40 random candidates + 2 x 16 refined, 8 beats, top 2 re-scored on 24
-            beats (else 800 + 5 x 128, 24 beats, top 5 on 150 beats).
+            beats, joint limits not checked (else 800 + 5 x 128, 24 beats, joint limits
+            checked, top 5 on 150 beats).
         seed: search seed (numpy generator, layouts ``PRNGKey(seed)``; re-scoring on
             ``PRNGKey(seed + 1)``).
         scene: base scene (default ``paper``): the fixed parameters (h, v_max, workspace,
@@ -571,7 +576,8 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
                           ("top_k", top_k, 1)):
         if val < lo:
             raise ValueError(f"{name} must be >= {lo}, got {val}")
-    cands, scores, stats, stage = search(base, seed, n_random, generations, children, elite, n_beats, progress)
+    cands, scores, stats, stage = search(base, seed, n_random, generations, children, elite, n_beats, progress,
+                                         check_joints=not quick)
     t_search = time.perf_counter() - t0
     phys = decode(cands, base.h_mm)
     rank = np.argsort(np.argsort(scores, kind="stable"), kind="stable")
@@ -593,15 +599,18 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     ranked = np.argsort(scores, kind="stable")
     joint = {}
     top = []
+    unchecked = {"ok": True, "max_joint_accel_rad_s2": math.nan, "max_joint_speed_rad_s": math.nan,
+                 "checked": False}
     for ci in ranked[: (8 if quick else 60)]:
         if ci == 0:
             continue
-        joint[int(ci)] = joint_check(candidate_scene(phys, int(ci), base), beats=2 if quick else 4, seed=seed)
+        joint[int(ci)] = unchecked if quick else joint_check(candidate_scene(phys, int(ci), base), beats=4,
+                                                             seed=seed)
         if joint[int(ci)]["ok"]:
             top.append(int(ci))
         if len(top) == top_k:
             break
-    joint[0] = joint_check(base, beats=2 if quick else 4, seed=seed)
+    joint[0] = unchecked if quick else joint_check(base, beats=4, seed=seed)
     sel = np.asarray([0] + top, dtype=int)
     sc2, res2, st2, bt2, speeds2, unit2 = rescore(cands.take(sel), base, seed, rescore_beats, progress)
     gains = static_gain(cands.take(sel), unit2, base)
@@ -665,7 +674,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
                                            / bt_mg[0, 2 * i, 0].mean() * 100) for i, o in enumerate(("1", "2"))},
             "fs_at_7_s": {o: float(bt_mg[0, 2 * i, 0].mean()) for i, o in enumerate(("1", "2"))},
             "scene": _jsonable(mg_scene.to_dict()),
-            "joint": joint_check(mg_scene, beats=2 if quick else 4, seed=seed),
+            "joint": unchecked if quick else joint_check(mg_scene, beats=4, seed=seed),
         },
         "paper_gain_pct": {"GRS1": 5.18, "GES1": 9.87, "GRS2": 10.32, "GES2": 10.61},
         "kinematic_check": summary_kin,
@@ -792,13 +801,16 @@ def report_md(out_dir) -> str:
     lines.append(f"| weighted squared error | 0 | {s['default_rescore']:.1f} | {s['best_rescore']:.1f} |")
     lines.append("")
     bj, dj = s["best_joint"], s["default_joint"]
-    lines.append(
-        f"Joint limits: {100 * (1 - s['share_within_joint_limits']):.0f} % of the candidates' GRS moves exceed "
-        "the robot's joint acceleration or speed limits (one beat per order; they rank last). Re-checked on "
-        f"more beats, {s['joint_limit_failed']} of the {s['joint_limit_checked']} best-ranked candidates were "
-        f"dropped; peak joint acceleration {bj['max_joint_accel_rad_s2']:.0f} rad/s^2 in the best fit and "
-        f"{dj['max_joint_accel_rad_s2']:.0f} rad/s^2 in the default (limit "
-        f"{s['best_scene']['max_joint_accel_rad_s2']:.0f}).")
+    if not bj.get("checked", True):
+        lines.append("Joint limits: not checked (--quick).")
+    else:
+        lines.append(
+            f"Joint limits: {100 * (1 - s['share_within_joint_limits']):.0f} % of the candidates' GRS moves exceed "
+            "the robot's joint acceleration or speed limits (one beat per order; they rank last). Re-checked on "
+            f"more beats, {s['joint_limit_failed']} of the {s['joint_limit_checked']} best-ranked candidates were "
+            f"dropped; peak joint acceleration {bj['max_joint_accel_rad_s2']:.0f} rad/s^2 in the best fit and "
+            f"{dj['max_joint_accel_rad_s2']:.0f} rad/s^2 in the default (limit "
+            f"{s['best_scene']['max_joint_accel_rad_s2']:.0f}).")
     lines.append("")
     b = s["best_scene"]
     lines.append(

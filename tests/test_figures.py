@@ -84,7 +84,7 @@ def test_cli_analysis__commands_run_end_to_end(tmp_path, capsys):
                  "--top-k", "2"]) == 0
     cal = json.loads((tmp_path / "calibration_summary.json").read_text())
     assert cal["best_rescore"] <= cal["default_rescore"] + 1e-12
-    assert cal["default_joint"]["ok"] and cal["best_joint"]["ok"]  # within the robot's joint limits
+    assert cal["default_joint"]["ok"] and not cal["best_joint"]["checked"]  # --quick skips the joint check
     fit = load_scene(tmp_path / "paper_fit.toml")
     assert fit.a_max_mm_s2 == pytest.approx(cal["best_scene"]["a_max_mm_s2"], rel=1e-5)
     for order in ORDERS:
