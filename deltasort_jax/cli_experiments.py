@@ -310,14 +310,14 @@ def register(sub) -> None:
     p = sub.add_parser("table2", help="Table 2: six strategies at 7 mm/s, 10-beat protocol and statistics",
                        description="Table 2 of the paper at 7 mm/s: the 10-beat protocol (table2_beats.csv, "
                                    "the paper's columns) and statistics over --beats single beats "
-                                   "(table2_stats.csv): mean, SD, 95%% t-interval, gain over FS with a "
+                                   "(table2_stats.csv): mean, SD, 95 % t-interval, gain over FS with a "
                                    "paired interval, planning time per beat and per step.")
     add_common(p)
     p.add_argument("--beats", type=int, default=1000, help="single beats for the statistics (default 1000)")
     p.add_argument("--protocol-beats", type=int, default=10, help="beats of the paper's protocol (default 10)")
     p.add_argument("--ges-beats", type=int, default=FULL["table2"]["ges_beats"],
                    help="beats planned by the GA per GES strategy (the first of the sample; default "
-                        f"{FULL['table2']['ges_beats']}; the GA takes ~1-2 s per beat on this CPU)")
+                        f"{FULL['table2']['ges_beats']}; the GA takes ~0.5-2 s per beat on 2 CPU cores)")
     p.add_argument("--speed", type=float, default=7.0, help="belt speed, mm/s (default 7)")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(TABLE2_STRATEGIES + TABLE2_EXTRA)})")
@@ -325,7 +325,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_table2)
 
     p = sub.add_parser("table3", help="Table 3: mean beat time, SD and belt travel at 6-8.5 mm/s",
-                       description="Table 3: single-beat mean, SD, 95%% interval and belt travel per beat "
+                       description="Table 3: single-beat mean, SD, 95 % interval and belt travel per beat "
                                    "(speed x beat time) at each speed, one vmapped program over speeds x "
                                    "layouts per policy (table3.csv, table3_trend.csv).")
     add_common(p)

@@ -75,7 +75,13 @@ def maybe_init_distributed() -> bool:
         return False
     import jax
 
-    jax.distributed.initialize()
+    try:
+        jax.distributed.initialize()
+    except (ValueError, RuntimeError) as exc:
+        raise ValueError(
+            f"DELTASORT_DISTRIBUTED=1 but jax.distributed.initialize() failed: {exc} (set "
+            "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, or run under a cluster "
+            "manager JAX detects, e.g. SLURM)") from exc
     return True
 
 
