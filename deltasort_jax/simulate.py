@@ -33,6 +33,8 @@ from .policies import POLICIES, StepView
 from .scene import Params
 
 MODES = ("single", "continuous")
+_LANES = 16  # the item axis is padded to a multiple of this
+_FAR_MM = 1e9  # x of the padding items (never entered, never candidates)
 
 
 class StepCarry(NamedTuple):
@@ -107,15 +109,16 @@ def _cross_time(x0, params):
 
 
 def first_argmin(values):
-    """Index of the first minimum of a 1-D array (ties -> lowest index).
+    """Index of the first minimum of a 1-D array (ties -> lowest index), and the minimum.
 
     Same result as ``jnp.argmin`` for non-NaN input, written as two plain
     reductions: XLA's CPU backend lowers ``argmin`` to a variadic reduce that does
     not vectorize, and this form made the whole beat simulation about 2x faster.
     """
     n = values.shape[0]
-    first = jnp.min(jnp.where(values == jnp.min(values), jnp.arange(n), n))
-    return jnp.minimum(first, n - 1)
+    vmin = jnp.min(values)
+    first = jnp.min(jnp.where(values == vmin, jnp.arange(n), n))
+    return jnp.minimum(first, n - 1), vmin
 
 
 def _candidates(t, carry, x0, y0, params):
@@ -167,8 +170,8 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     # 3. the policy's choice, then the two moves
     view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=priority)
     cost = jnp.where(cand, cost_fn(view, params), inf)
-    j = first_argmin(cost)
-    has = cand.any()
+    j, cmin = first_argmin(cost)
+    has = cmin < inf  # candidates have finite costs: one reduction less than cand.any()
 
     item_now = jnp.stack([x[j], y0[j]])
     tau = intercept_time(carry.robot_xy, item_now, params)
@@ -231,17 +234,22 @@ def simulate_beat(
     dtype = params.belt_speed_mm_s.dtype
     items_xy = jnp.asarray(items_xy, dtype=dtype)
     n = items_xy.shape[0]
-    x0, y0 = items_xy[:, 0], items_xy[:, 1]
     if priority is None:
         priority = jnp.arange(n)
+    # pad the item axis to a multiple of _LANES with dummy items that start taken
+    # (never candidates): whole SIMD vectors and simpler reductions on the CPU
+    n_pad = -(-n // _LANES) * _LANES
+    x0 = jnp.pad(items_xy[:, 0], (0, n_pad - n), constant_values=_FAR_MM)
+    y0 = jnp.pad(items_xy[:, 1], (0, n_pad - n))
+    priority = jnp.pad(jnp.asarray(priority), (0, n_pad - n), constant_values=n_pad)
     robot_xy = params.start_xy_mm if robot_xy is None else robot_xy
     t0 = jnp.asarray(t0, dtype=dtype)
     carry = StepCarry(
         t=t0,
         robot_xy=jnp.asarray(robot_xy, dtype=dtype),
-        taken=jnp.zeros(n, bool),
-        lost=jnp.zeros(n, bool),
-        lost_t=jnp.full(n, jnp.inf, dtype=dtype),
+        taken=jnp.arange(n_pad) >= n,
+        lost=jnp.zeros(n_pad, bool),
+        lost_t=jnp.full(n_pad, jnp.inf, dtype=dtype),
     )
     step = functools.partial(
         beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, wait=wait
@@ -250,7 +258,7 @@ def simulate_beat(
     # a beat ends when its last place dwell ends; items still pending at the end
     # (none in a well-formed beat) are counted as lost at the end of the beat.
     pending = ~(carry.taken | carry.lost)
-    lost_t = jnp.where(pending, carry.t, carry.lost_t)
+    lost_t = jnp.where(pending, carry.t, carry.lost_t)[:n]
     strokes = jnp.nansum(ev.pick_path) + jnp.nansum(ev.place_path)
     return BeatResult(
         beat_time_s=carry.t - t0,

@@ -69,8 +69,8 @@ def test_reference__one_item_by_hand():
     assert res.t_place[0] == pytest.approx(t_place, abs=1e-11)
     assert res.beat_time_s == pytest.approx(t_place + SCENE.place_dwell_s, abs=1e-11)
     assert res.misses == 0 and res.lost_items == []
-    assert res.strokes_mm == pytest.approx(bow_length(math.hypot(*pick), 150.0, 50.0)
-                                           + bow_length(math.dist(pick, slot), 150.0, 50.0))
+    assert res.strokes_mm == pytest.approx(bow_length(math.hypot(*pick), 150.0, SCENE.corner_radius_mm)
+                                           + bow_length(math.dist(pick, slot), 150.0, SCENE.corner_radius_mm))
 
 
 def test_reference__static_belt_fs_picks_by_x_and_moves_take_T_of_S():
@@ -91,7 +91,7 @@ def test_reference_greedy_nc__picks_the_least_two_move_path():
     p = _ref_params(0.0, slot=(-300.0, 100.0), n_slots=3)
     items = np.array([[-250.0, -100.0], [0.0, -80.0], [300.0, -300.0]])
     res = simulate_beat_reference(items, p, "greedy_nc")
-    path = [bow_length(math.hypot(*a), 150, 50) + bow_length(math.dist(a, (-300.0, 100.0)), 150, 50)
+    path = [bow_length(math.hypot(*a), 150, SCENE.corner_radius_mm) + bow_length(math.dist(a, (-300.0, 100.0)), 150, SCENE.corner_radius_mm)
             for a in items]
     assert res.item[0] == int(np.argmin(path))
 

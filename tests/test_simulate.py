@@ -202,4 +202,5 @@ def test_continuous__beat_starts_where_and_when_the_previous_ended():
         # the first pick of the next beat leaves from there
         first = res.events.pick_path[k + 1][0]
         d = np.hypot(*(res.events.pick_xy[k + 1][0] - res.robot_xy[k]))
-        assert first == pytest.approx(d + 300.0 - (4 - np.pi) * min(50.0, d / 2), abs=1e-9)
+        radius = SCENE.corner_radius_mm
+        assert first == pytest.approx(d + 300.0 - (4 - np.pi) * min(radius, d / 2), abs=1e-9)
