@@ -255,7 +255,7 @@ def test_reachable__sqrt_free_form_equals_the_time_comparison():
 
     rng = np.random.default_rng(7)
     scene = Scene()
-    for v in (0.0, 1e-3, 7.0, 100.0, 1000.0, 2400.0):
+    for v in (0.0, 1e-3, 7.0, 100.0, 1000.0, 0.99 * scene.max_belt_speed_mm_s):
         for radius in (0.0, 20.0, 50.0, 150.0):
             p = make_params(scene, "bottom_to_top", v, dtype=np.float64, corner_radius_mm=radius)
             robot = rng.uniform(-400, 400, 2)
