@@ -66,6 +66,16 @@ def _compiled(fn: Callable, n_devices: int) -> tuple[Callable, Mesh]:
     return _COMPILED[key]
 
 
+def _to_host(y) -> np.ndarray:
+    """A sharded output as one NumPy array on this host; on a multi-process mesh
+    (``jax.distributed``) the shards of the other hosts are gathered first."""
+    if jax.process_count() > 1 and not getattr(y, "is_fully_addressable", True):
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(y, tiled=True))
+    return np.asarray(y)
+
+
 def batch_size_of(batched) -> int:
     leaves = jax.tree_util.tree_leaves(batched)
     if not leaves:
@@ -119,7 +129,7 @@ def batch_apply(
         hi = min(lo + chunk, total)
         idx = np.arange(lo, lo + chunk).clip(max=total - 1)  # pad by repeating the last example
         part = jax.tree_util.tree_map(lambda x, idx=idx: np.asarray(x)[idx], batched)
-        res = jax.tree_util.tree_map(lambda y, n=hi - lo: np.asarray(y)[:n], jitted(part, shared))
+        res = jax.tree_util.tree_map(lambda y, n=hi - lo: _to_host(y)[:n], jitted(part, shared))
         if on_chunk is not None:
             on_chunk(lo, hi, res)
         else:
