@@ -447,8 +447,11 @@ def plan_run(key, layout_xy, params, config: GAConfig = GAConfig(), mode: str = 
     """Plan every beat of a layout with the GA and replay the plans.
 
     Args:
-        key: PRNG key; beat k uses ``fold_in(key, k)`` (the same plan whatever the
-            chunking or the number of devices).
+        key: PRNG key; beat k uses ``fold_in(key, k)``, whatever the chunking or the
+            number of devices (the programs differ with the chunk's batch size, so in
+            float32 a plan can differ in the last bits of a fitness and hence, rarely,
+            in a tie between two near-equal plans; the tests check exact equality in
+            float64 with a fixed chunk).
         layout_xy: (K, N, 2) items of K beats at t = 0, mm (x ascending per beat).
         params: :class:`deltasort_jax.scene.Params` (unbatched); its dtype is used.
         config: :class:`GAConfig` (``None`` = defaults).
@@ -551,7 +554,8 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
         ``ratio`` (= beats_per_s / numpy_beats_per_s), ``mean_beat_time_s`` (JAX GA),
         ``numpy_mean_beat_time_s`` and ``jax_mean_beat_time_s_common`` (both on the
         common beats), ``fs_mean_beat_time_s``, ``greedy_mean_beat_time_s``,
-        ``gain_pct`` (P of Table 2: (BT_FS - BT_GA) / BT_FS * 100), misses, and, with
+        ``gain_pct`` (P of Table 2: (BT_FS - BT_GA) / BT_FS * 100) with ``gain_ci95_pct``
+        (mean per-beat gain +- 1.96 SE), ``sd_beat_time_s``, misses, and, with
         ``numpy_vectorized``, ``numpy_vectorized_seconds_per_beat`` and
         ``ratio_vs_numpy_vectorized``.
     """
@@ -602,6 +606,10 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
     out["fs_mean_beat_time_s"] = float(np.mean(fs))
     out["greedy_mean_beat_time_s"] = float(np.mean(greedy))
     out["gain_pct"] = (out["fs_mean_beat_time_s"] - out["mean_beat_time_s"]) / out["fs_mean_beat_time_s"] * 100
+    per_beat = (np.asarray(fs, np.float64) - res.beat_time_s) / np.asarray(fs, np.float64) * 100
+    half = 1.96 * per_beat.std(ddof=1) / np.sqrt(batch) if batch > 1 else float("nan")
+    out["gain_ci95_pct"] = [float(per_beat.mean() - half), float(per_beat.mean() + half)]
+    out["sd_beat_time_s"] = float(np.std(res.beat_time_s, ddof=1)) if batch > 1 else 0.0
 
     if numpy_beats:
         common = np.asarray(layouts[:numpy_beats], dtype=np.float64)
