@@ -406,7 +406,7 @@ def ges_kernel(config):
     from .simulate import simulate_beat
 
     def fn(key, items_xy, params):
-        perm, fitness, _ = plan_beat(key, items_xy, params, config)
+        perm, fitness, _ = plan_beat(key, items_xy, params, config, wait=False)  # single beats never wait
         res = simulate_beat(items_xy, params, "order", priority=ranks_of(perm), unroll=config.unroll,
                             wait=False)
         return {"beat_time_s": res.beat_time_s, "misses": res.misses.astype(jnp.int32),
