@@ -317,7 +317,7 @@ def register(sub) -> None:
     p.add_argument("--protocol-beats", type=int, default=10, help="beats of the paper's protocol (default 10)")
     p.add_argument("--ges-beats", type=int, default=FULL["table2"]["ges_beats"],
                    help="beats planned by the GA per GES strategy (the first of the sample; default "
-                        f"{FULL['table2']['ges_beats']}; the GA takes ~0.5-2 s per beat on 2 CPU cores)")
+                        f"{FULL['table2']['ges_beats']}; the GA takes ~0.17 s per beat batched on 2 idle CPU cores)")
     p.add_argument("--speed", type=float, default=7.0, help="belt speed, mm/s (default 7)")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(TABLE2_STRATEGIES + TABLE2_EXTRA)})")
