@@ -238,7 +238,7 @@ def cmd_matching_speed(args) -> int:
 # ---------------------------------------------------------------------------------
 # sample sizes of the three pipelines (full: the paper's protocol with statistics)
 FULL = {
-    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 24},
+    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 256},
     "table3": {"beats": 1000},
     "table4": {"seeds": 200, "beats": 50},
     "matching_speed": {"seeds": 200, "beats": 50, "iters": 10, "grid_seeds": 16, "grid_step": 0.1,
