@@ -199,15 +199,15 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     one = jax.jit(lambda xy, p: simulate_beat(xy, p, policy).beat_time_s)
     one(layouts[0], params).block_until_ready()
     beat_lat = _time_it(lambda: one(layouts[0], params).block_until_ready(), 20)
-    from .simulate import StepCarry
+    from .simulate import beat_tables, initial_carry
 
     n = scene.items_per_beat
-    carry = StepCarry(t=jnp.float32(0), robot_xy=jnp.asarray(params.start_xy_mm),
-                      taken=jnp.zeros(n, bool), lost=jnp.zeros(n, bool),
-                      lost_t=jnp.full(n, jnp.inf, jnp.float32))
+    robot = jnp.asarray(params.start_xy_mm)
+    carry = initial_carry(n, n, 0.0, robot)
     x0, y0 = jnp.asarray(layouts[0, :, 0]), jnp.asarray(layouts[0, :, 1])
-    step = jax.jit(lambda c, s, p: beat_step(c, (s,), x0=x0, y0=y0, priority=jnp.arange(n),
-                                             params=p, policy=policy)[1].t_place)
+    tables = beat_tables(x0, y0, params, robot)
+    step = jax.jit(lambda c, s, p: beat_step(c, (s, tables.deadline[0]), x0=x0, y0=y0, priority=jnp.arange(n),
+                                             params=p, policy=policy, tables=tables)[1].t_place)
     step(carry, params.slots_mm[0], params).block_until_ready()
     step_lat = _time_it(lambda: step(carry, params.slots_mm[0], params).block_until_ready(), 50)
     out["single_beat_latency_s"] = beat_lat

@@ -336,6 +336,19 @@ def plan_fitness(perm, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None
     return res.beat_time_s + config.miss_penalty_s * res.misses.astype(res.beat_time_s.dtype)
 
 
+def population_fitness(population, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None,
+                       wait: bool = True):
+    """:func:`plan_fitness` of every plan of a population (P, N) -> (P,), in one
+    plan-batched simulation of the beat (:func:`deltasort_jax.simulate.simulate_beat`
+    with ``priority`` (N, P): the plans share the beat's tables and the per-step
+    reductions run across contiguous plans). Same numbers as ``vmap(plan_fitness)``.
+    """
+    ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
+    res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
+                        unroll=config.unroll, wait=wait)
+    return res.beat_time_s + config.miss_penalty_s * res.misses.astype(res.beat_time_s.dtype)
+
+
 def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None, wait: bool = True):
     """(2, N) seed plans: the FS order (identity: items are numbered by x ascending)
     and the greedy (eq. 11) pick sequence, its lost items appended by index."""
@@ -365,7 +378,7 @@ def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None, wa
     """
     n = items_xy.shape[0]
     keys = jax.random.split(key, config.generations + 1)  # [init, generation 1 .. G]
-    fitness_of = jax.vmap(lambda perm: plan_fitness(perm, items_xy, params, config, t0, robot_xy, wait))
+    fitness_of = lambda pop: population_fitness(pop, items_xy, params, config, t0, robot_xy, wait)
     seeds = heuristic_seeds(items_xy, params, t0, robot_xy, wait) if config.seed_heuristics else None
     state = init(keys[0], n, config, seeds, params.belt_speed_mm_s.dtype)
     state = tell(state.population, fitness_of(state.population), state, config)

@@ -289,6 +289,34 @@ def reachable(from_xy, item_x, item_y, params):
     return (gap > 0) & (d_lim > 0) & (d2 < d_lim * d_lim)
 
 
+def meet_deadline(from_xy, item_x0, item_y, params):
+    """The latest decision time at which each item can still be met inside the
+    workspace by a robot leaving ``from_xy``, on the clock where the item is at
+    ``item_x0`` at t = 0: reachable at ``t`` iff ``t < deadline``.
+
+    This is :func:`reachable_direct` solved for the decision time: the item at
+    ``x = x0 - v t`` is met before ``x_min`` iff ``x - x_min > v T*`` with
+    ``T* = T(S(|(x_min, y) - P|))``, i.e. ``t < (x0 - x_min) / v - T*``. It depends
+    on the item and the robot's position only, not on the time, so the simulator
+    tabulates it once per beat for every position the robot can leave from (O and
+    the slots) and each step's reachability test is one comparison per item.
+    A static belt gives +inf (every item inside stays reachable); an item at or past
+    ``x_min`` gives -inf.
+
+    Args:
+        from_xy: (2, ...) robot position(s), broadcast against the items.
+        item_x0, item_y: (...) item positions at t = 0.
+    Returns:
+        deadline in s, shaped like the broadcast of the inputs.
+    """
+    v = params.belt_speed_mm_s
+    d_star = _distance(params.x_min_mm, item_y, from_xy[0], from_xy[1])
+    t_star = move_duration(d_star, params)
+    gap = item_x0 - params.x_min_mm
+    inv_v = jnp.where(v > 0, 1.0 / jnp.where(v > 0, v, 1.0), jnp.inf)
+    return jnp.where(gap > 0, gap * inv_v - t_star, -jnp.inf)
+
+
 def reachable_direct(from_xy, item_x, item_y, params):
     """:func:`reachable` written as the comparison of move and arrival times."""
     d_star = _distance(params.x_min_mm, item_y, from_xy[0], from_xy[1])

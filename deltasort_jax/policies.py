@@ -29,7 +29,9 @@ class StepView(NamedTuple):
         y: (N,) item y, mm.
         robot_xy: (2,) where the robot is (B_{i-1}, or O for the first slot).
         slot_xy: (2,) the slot to fill next (B_i).
-        priority: (N,) rank of each item in a given order (``order`` policy).
+        priority: (N,) rank of each item in a given order (``order`` policy):
+            non-negative integers (the simulator compares ``rank * N + index`` as
+            int32, so ranks must stay below 2**31 / N).
     """
 
     x: Any

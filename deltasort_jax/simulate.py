@@ -4,8 +4,9 @@
 One step (slot ``i`` of a beat) at decision time ``t`` with the robot at ``P``:
 
 1. Items of the beat that are neither taken nor lost, whose current x is at most
-   ``x_max`` (entered) and that can still be met before ``x_min`` (see
-   :func:`deltasort_jax.motion.reachable`), are the candidates. Pending items that
+   ``x_max`` (entered) and that can still be met before ``x_min`` (``t`` before the
+   item's :func:`deltasort_jax.motion.meet_deadline` from ``P``, tabulated once per
+   beat in :class:`BeatTables`), are the candidates. Pending items that
    can no longer be met are lost now; their loss time is when they cross ``x_min``,
    or the decision time if that is earlier (INTERFACES.md section 3).
 2. If there is no candidate but items of the beat have still to enter, the robot
@@ -28,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .motion import bow_path_length, intercept_time, move_duration, reachable
+from .motion import bow_path_length, intercept_time, meet_deadline, move_duration
 from .policies import POLICIES, StepView
 from .scene import Params
 
@@ -43,16 +44,21 @@ class StepCarry(NamedTuple):
     Fields:
         t: () clock when the robot is free (after the last place dwell), s.
         robot_xy: (2,) robot position, mm.
-        taken: (N,) bool, item placed.
-        lost: (N,) bool, item lost.
+        done: (N,) bool, item placed or lost (not pending any more).
         lost_t: (N,) time the item was lost (inf if not lost), s.
+        src: () int32 row of :class:`BeatTables` ``deadline`` for where the robot is
+            (0: where the beat started, ``i + 1``: slot ``i``).
+        step: () int32 index of the slot to fill next.
+        filled: () int32 slots filled so far (= items placed).
     """
 
     t: Any
     robot_xy: Any
-    taken: Any
-    lost: Any
+    done: Any
     lost_t: Any
+    src: Any
+    step: Any
+    filled: Any
 
 
 class SlotEvents(NamedTuple):
@@ -108,77 +114,142 @@ def _cross_time(x0, params):
     return jnp.where(v > 0, (x0 - params.x_min_mm) / jnp.where(v > 0, v, 1.0), jnp.inf)
 
 
-def first_argmin(values):
-    """Index of the first minimum of a 1-D array (ties -> lowest index), and the minimum.
+class BeatTables(NamedTuple):
+    """What a beat's steps look up instead of recomputing (N items, M slots).
 
-    Same result as ``jnp.argmin`` for non-NaN input, written as two plain
-    reductions: XLA's CPU backend lowers ``argmin`` to a variadic reduce that does
-    not vectorize, and this form made the whole beat simulation about 2x faster.
+    Fields:
+        entry_t: (N,) when each item crosses x_max (0 if inside at t = 0), s.
+        cross_t: (N,) when each item crosses x_min (inf on a static belt), s.
+        deadline: (M + 1, N) :func:`deltasort_jax.motion.meet_deadline` of each item
+            from where the beat starts (row 0) and from each slot (row ``i + 1``):
+            the robot only ever leaves from one of these, so the reachability test
+            of a step is ``t < deadline[src]``.
+    """
+
+    entry_t: Any
+    cross_t: Any
+    deadline: Any
+
+
+def beat_tables(x0, y0, params: Params, robot_xy) -> BeatTables:
+    """The :class:`BeatTables` of a beat whose robot starts at ``robot_xy``.
+
+    They depend on the items, the parameters and the start position only: a batch of
+    plans for the same beat (the GA's population) shares one table.
+    """
+    sources = jnp.concatenate([jnp.asarray(robot_xy, x0.dtype)[None, :], params.slots_mm.astype(x0.dtype)])
+    deadline = meet_deadline(sources.T[:, :, None], x0[None, :], y0[None, :], params)
+    return BeatTables(entry_t=_entry_time(x0, params), cross_t=_cross_time(x0, params), deadline=deadline)
+
+
+def first_argmin(values):
+    """Index of the first minimum along axis 0 (ties -> lowest index), and the minimum.
+
+    Same result as ``jnp.argmin(values, axis=0)`` for non-NaN input, written as two
+    plain reductions: XLA's CPU backend lowers ``argmin`` to a variadic reduce that
+    does not vectorize, and this form made the whole beat simulation about 2x faster.
+    Trailing axes are batch axes (one result each).
     """
     n = values.shape[0]
-    vmin = jnp.min(values)
-    first = jnp.min(jnp.where(values == vmin, jnp.arange(n), n))
+    vmin = jnp.min(values, axis=0)
+    lanes = _col(jnp.arange(n), values.ndim - 1)
+    first = jnp.min(jnp.where(values == vmin, lanes, n), axis=0)
     return jnp.minimum(first, n - 1), vmin
 
 
-def _candidates(t, carry, x0, y0, params):
-    """Positions at t, the candidate mask, and the items found lost at t."""
-    x = x0 - params.belt_speed_mm_s * t
-    pending = ~(carry.taken | carry.lost)
-    ok = reachable(carry.robot_xy, x, y0, params)
-    newly_lost = pending & ~ok
-    # inside once x <= x_max; the entry-time test keeps an item the robot waited for
-    # entered at its entry time whatever the rounding of x0 - v * t (FMA, float32)
-    entered = (x <= params.x_max_mm) | (t >= _entry_time(x0, params))
-    return x, pending & ok & entered, newly_lost
+def _col(a, nb: int):
+    """``a`` with ``nb`` trailing unit axes (broadcasts against trailing plan axes)."""
+    return a.reshape(a.shape + (1,) * nb)
+
+
+def _candidates(t, done, deadline, entry_t):
+    """The candidate mask at t and the pending items found lost at t.
+
+    Reachable iff ``t < deadline`` (:func:`deltasort_jax.motion.meet_deadline`);
+    inside once t reaches the entry time (x0 - v t <= x_max), so an item the robot
+    waited for is inside at that instant whatever the rounding.
+    """
+    pending = ~done
+    ok = t < deadline
+    return pending & ok & (t >= entry_t), pending & ~ok
 
 
 def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, policy: str,
-              wait: bool = True):
-    """Fill one slot. ``slot`` is (slot_xy (2,),). Pure; shared by all policies.
+              tables: BeatTables, wait: bool = True):
+    """Fill one slot. ``slot`` is ``(slot_xy (2,), deadline_row (N,))``. Pure; shared by
+    all policies.
 
     ``wait`` (static) enables step 2; a beat whose items are all inside the workspace
     at its start never needs it (items only move downstream), which saves one
-    candidate pass per step.
+    candidate pass per step. Without it the step also takes ``deadline_row`` (row
+    ``i`` of ``tables.deadline`` for slot ``i``: the robot left from slot ``i - 1``, or
+    from the start for ``i = 0``) instead of looking up ``tables.deadline[carry.src]``:
+    the two differ only after an empty slot, and in a beat that never waits a slot is
+    empty only when every pending item has just been lost, so no step after it has
+    a candidate either way.
+
+    Plan batches: ``priority`` may be (N, *P) -- several plans of the same beat at
+    once, with the plan axes *trailing* (item-major). The carry then has the shapes
+    of :func:`initial_carry` with ``plan_shape = P``: per-item state (N, *P), per-plan
+    state (*P), the robot (2, *P); reductions run over axis 0 across contiguous
+    plans, which vectorises on the CPU where a ``vmap`` over plans (plan axis
+    leading) does not.
     """
-    (slot_xy,) = slot
+    slot_xy, row = slot
+    nb = priority.ndim - 1
+    col = functools.partial(_col, nb=nb)
     cost_fn = POLICIES[policy]
     inf = jnp.array(jnp.inf, dtype=x0.dtype)
+    entry_t, cross_t = col(tables.entry_t), col(tables.cross_t)
+    if wait:
+        deadline = jnp.moveaxis(tables.deadline[carry.src], -1, 0)  # (N, *P)
+    else:
+        deadline = col(row)
 
     # 1. candidates now; pending items that cannot be met any more are lost
-    _, cand, lost_now = _candidates(carry.t, carry, x0, y0, params)
-    lost = carry.lost | lost_now
-    lost_t = jnp.where(lost_now, jnp.minimum(_cross_time(x0, params), carry.t), carry.lost_t)
-    carry = carry._replace(lost=lost, lost_t=lost_t)
+    cand, lost_now = _candidates(carry.t, carry.done, deadline, entry_t)
+    lost_t = jnp.where(lost_now, jnp.minimum(cross_t, carry.t), carry.lost_t)
+    carry = carry._replace(done=carry.done | lost_now, lost_t=lost_t)
 
     # 2. nothing to pick yet: wait for the next item of the beat to enter
     t = carry.t
-    x = x0 - params.belt_speed_mm_s * t
     if wait:
-        pending = ~(carry.taken | carry.lost)
-        first_entry = jnp.min(jnp.where(pending, _entry_time(x0, params), inf))
-        must_wait = ~cand.any() & pending.any() & jnp.isfinite(first_entry)
+        pending = ~carry.done
+        first_entry = jnp.min(jnp.where(pending, entry_t, inf), axis=0)
+        must_wait = ~cand.any(axis=0) & pending.any(axis=0) & jnp.isfinite(first_entry)
         t = jnp.where(must_wait, jnp.maximum(carry.t, first_entry), carry.t)
-        x, cand2, lost_later = _candidates(t, carry, x0, y0, params)
+        cand2, lost_later = _candidates(t, carry.done, deadline, entry_t)
         cand = jnp.where(must_wait, cand2, cand)
         lost_later = lost_later & must_wait
         carry = carry._replace(
-            lost=carry.lost | lost_later,
-            lost_t=jnp.where(lost_later, jnp.minimum(_cross_time(x0, params), t), carry.lost_t),
+            done=carry.done | lost_later,
+            lost_t=jnp.where(lost_later, jnp.minimum(cross_t, t), carry.lost_t),
         )
 
     # 3. the policy's choice, then the two moves
-    view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=priority)
-    cost = jnp.where(cand, cost_fn(view, params), inf)
-    j, cmin = first_argmin(cost)
-    has = cmin < inf  # candidates have finite costs: one reduction less than cand.any()
+    n_lanes = x0.shape[0]
+    lanes = col(jnp.arange(n_lanes, dtype=jnp.int32))
+    if policy == "order":
+        # integer ranks: one reduction of rank * N + index gives the least rank and,
+        # among equal ranks, the lowest index (as first_argmin would)
+        big = jnp.iinfo(jnp.int32).max
+        key = jnp.where(cand, priority.astype(jnp.int32) * n_lanes + lanes, big)
+        kmin = jnp.min(key, axis=0)
+        j, has = kmin % n_lanes, kmin < big
+    else:
+        view = StepView(x=col(x0) - params.belt_speed_mm_s * t, y=col(y0), robot_xy=carry.robot_xy,
+                        slot_xy=col(slot_xy), priority=priority)
+        cost = jnp.where(cand, cost_fn(view, params), inf)
+        j, cmin = first_argmin(cost)
+        has = cmin < inf  # candidates have finite costs: one reduction less than cand.any()
 
-    item_now = jnp.stack([x[j], y0[j]])
+    item_now = jnp.stack([x0[j] - params.belt_speed_mm_s * t, y0[j]])
     tau = intercept_time(carry.robot_xy, item_now, params)
     pick_xy = item_now - jnp.stack([params.belt_speed_mm_s * tau, jnp.zeros_like(tau)])
     t_pick = t + tau
-    d1 = jnp.sqrt(jnp.sum((pick_xy - carry.robot_xy) ** 2))
-    d2 = jnp.sqrt(jnp.sum((slot_xy - pick_xy) ** 2))
+    slot_c = col(slot_xy)
+    d1 = jnp.sqrt(jnp.sum((pick_xy - carry.robot_xy) ** 2, axis=0))
+    d2 = jnp.sqrt(jnp.sum((slot_c - pick_xy) ** 2, axis=0))
     s1 = bow_path_length(d1, params.h_mm, params.corner_radius_mm)
     s2 = bow_path_length(d2, params.h_mm, params.corner_radius_mm)
     t_place = t_pick + params.pick_dwell_s + move_duration(d2, params)
@@ -192,18 +263,37 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
         t_pick=sel(t_pick),
         pick_xy=jnp.where(has, pick_xy, nan),
         t_place=sel(t_place),
-        place_xy=jnp.where(has, slot_xy, nan),
+        place_xy=jnp.where(has, jnp.broadcast_to(slot_c, pick_xy.shape), nan),
         pick_path=sel(s1),
         place_path=sel(s2),
     )
     new = StepCarry(
         t=jnp.where(has, t_free, carry.t),
-        robot_xy=jnp.where(has, slot_xy, carry.robot_xy),
-        taken=carry.taken.at[j].set(carry.taken[j] | has),
-        lost=carry.lost,
+        robot_xy=jnp.where(has, slot_c, carry.robot_xy),
+        done=carry.done | ((lanes == j) & has),
         lost_t=carry.lost_t,
+        src=jnp.where(has, carry.step + 1, carry.src),
+        step=carry.step + 1,
+        filled=carry.filled + has.astype(jnp.int32),
     )
     return new, events
+
+
+def initial_carry(n: int, n_pad: int, t0, robot_xy, plan_shape: tuple = ()) -> StepCarry:
+    """The carry at a beat's start: ``n`` items padded to ``n_pad`` (the padding starts
+    done, so it is never a candidate), for a batch of plans of shape ``plan_shape``
+    (trailing axes; ``()`` for one plan)."""
+    dtype = robot_xy.dtype
+    nb = len(plan_shape)
+    return StepCarry(
+        t=jnp.full(plan_shape, t0, dtype),
+        robot_xy=jnp.broadcast_to(_col(robot_xy, nb), (2, *plan_shape)),
+        done=jnp.broadcast_to(_col(jnp.arange(n_pad) >= n, nb), (n_pad, *plan_shape)),
+        lost_t=jnp.full((n_pad, *plan_shape), jnp.inf, dtype=dtype),
+        src=jnp.zeros(plan_shape, jnp.int32),
+        step=jnp.zeros((), jnp.int32),
+        filled=jnp.zeros(plan_shape, jnp.int32),
+    )
 
 
 def simulate_beat(
@@ -220,52 +310,52 @@ def simulate_beat(
 
     Args:
         items_xy: (N, 2) item positions at t = 0 of the run's clock (x ascending).
-        params: :class:`Params`; ``params.slots_mm`` is (N, 2).
+        params: :class:`Params`; ``params.slots_mm`` is (M, 2).
         policy: one of ``fs``, ``greedy_nc``, ``greedy``, ``order`` (static).
         t0: () when the beat starts (the robot is free).
         robot_xy: (2,) robot position at t0 (default: ``params.start_xy_mm``).
-        priority: (N,) rank of each item, for the ``order`` policy.
+        priority: (N,) rank of each item, for the ``order`` policy; or (N, *P) for a
+            batch of P plans of this beat, simulated together (plan axes trailing;
+            every output then has the trailing axes *P, see :func:`beat_step`).
         unroll: ``lax.scan`` unroll (static).
         wait: allow waiting for items to enter (static; needed unless every item is
             inside the workspace at ``t0``, see :func:`beat_step`).
     Returns:
-        :class:`BeatResult`.
+        :class:`BeatResult` (per-slot events stacked on axis 0: (M, ...)).
     """
     dtype = params.belt_speed_mm_s.dtype
     items_xy = jnp.asarray(items_xy, dtype=dtype)
     n = items_xy.shape[0]
     if priority is None:
         priority = jnp.arange(n)
-    # pad the item axis to a multiple of _LANES with dummy items that start taken
+    priority = jnp.asarray(priority)
+    plan_shape = priority.shape[1:]
+    # pad the item axis to a multiple of _LANES with dummy items that start done
     # (never candidates): whole SIMD vectors and simpler reductions on the CPU
     n_pad = -(-n // _LANES) * _LANES
     x0 = jnp.pad(items_xy[:, 0], (0, n_pad - n), constant_values=_FAR_MM)
     y0 = jnp.pad(items_xy[:, 1], (0, n_pad - n))
-    priority = jnp.pad(jnp.asarray(priority), (0, n_pad - n), constant_values=n_pad)
+    priority = jnp.pad(priority, ((0, n_pad - n),) + ((0, 0),) * len(plan_shape), constant_values=n_pad)
     robot_xy = params.start_xy_mm if robot_xy is None else robot_xy
     t0 = jnp.asarray(t0, dtype=dtype)
-    carry = StepCarry(
-        t=t0,
-        robot_xy=jnp.asarray(robot_xy, dtype=dtype),
-        taken=jnp.arange(n_pad) >= n,
-        lost=jnp.zeros(n_pad, bool),
-        lost_t=jnp.full(n_pad, jnp.inf, dtype=dtype),
-    )
+    robot_xy = jnp.asarray(robot_xy, dtype=dtype)
+    carry = initial_carry(n, n_pad, t0, robot_xy, plan_shape)
+    tables = beat_tables(x0, y0, params, robot_xy)
     step = functools.partial(
-        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, wait=wait
+        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, tables=tables, wait=wait
     )
-    carry, ev = jax.lax.scan(step, carry, (params.slots_mm,), unroll=unroll)
+    carry, ev = jax.lax.scan(step, carry, (params.slots_mm, tables.deadline[:-1]), unroll=unroll)
     # a beat ends when its last place dwell ends; items still pending at the end
     # (none in a well-formed beat) are counted as lost at the end of the beat.
-    pending = ~(carry.taken | carry.lost)
+    pending = ~carry.done
     lost_t = jnp.where(pending, carry.t, carry.lost_t)[:n]
-    strokes = jnp.nansum(ev.pick_path) + jnp.nansum(ev.place_path)
+    strokes = jnp.nansum(ev.pick_path, axis=0) + jnp.nansum(ev.place_path, axis=0)
     return BeatResult(
         beat_time_s=carry.t - t0,
-        t_begin_s=t0,
+        t_begin_s=jnp.broadcast_to(t0, carry.t.shape),
         t_end_s=carry.t,
         strokes_mm=strokes,
-        misses=jnp.sum(jnp.isfinite(lost_t)),
+        misses=n - carry.filled,  # every item not placed is lost (or still pending)
         events=ev,
         lost_t=lost_t,
         robot_xy=carry.robot_xy,
