@@ -49,6 +49,16 @@ def _is_perm(a, n):
     return a.shape[-1] == n and np.array_equal(np.sort(a, axis=-1), np.broadcast_to(np.arange(n), a.shape))
 
 
+def test_population_fitness__equals_plan_fitness_per_plan():
+    params, items = _params(9.0), _layout(1)[0]
+    rng = np.random.default_rng(2)
+    pop = np.stack([rng.permutation(items.shape[0]) for _ in range(10)]).astype(np.int32)
+    cfg = ga.GAConfig(pop_size=10, generations=1)
+    got = jax.jit(lambda pp: ga.population_fitness(pp, items, params, cfg, wait=False))(pop)
+    want = jax.jit(jax.vmap(lambda pr: ga.plan_fitness(pr, items, params, cfg, wait=False)))(pop)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def planned():
     """The small GA on K single beats at 7 mm/s (float64)."""

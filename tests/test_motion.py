@@ -264,3 +264,30 @@ def test_reachable__sqrt_free_form_equals_the_time_comparison():
             np.testing.assert_array_equal(
                 np.asarray(reachable(robot, x, y, p)), np.asarray(reachable_direct(robot, x, y, p))
             )
+
+
+@pytest.mark.parametrize("speed", [0.0, 1e-3, 7.0, 100.0, "max"])
+def test_meet_deadline__reachable_exactly_while_the_decision_is_before_it(speed):
+    """t < meet_deadline(P, x0, y) <=> reachable(P, x0 - v t, y), away from the boundary
+    itself (the two forms round differently there), and -inf / +inf at the limits."""
+    from deltasort_jax.motion import meet_deadline, reachable
+
+    scene = Scene()
+    v = scene.max_belt_speed_mm_s if speed == "max" else speed
+    params = make_params(scene, belt_speed_mm_s=v, dtype=np.float64)
+    rng = np.random.default_rng(11)
+    n = 4000
+    robot = rng.uniform(-400.0, 400.0, (n, 2))
+    x0 = rng.uniform(-399.0, 400.0 + 30.0 * v, n)
+    y = rng.uniform(-375.0, -75.0, n)
+    deadline = np.asarray(meet_deadline(robot.T, x0, y, params))
+    if v == 0:
+        assert np.all(deadline == np.inf)
+        return
+    # decision times around each item's deadline, never within 1e-6 s of it
+    t = np.maximum(deadline + rng.choice([-1.0, 1.0], n) * rng.uniform(1e-6, 5.0, n), 0.0)
+    got = np.asarray(jax.vmap(lambda q, xi, yi: reachable(q, xi, yi, params))(robot, x0 - v * t, y))
+    np.testing.assert_array_equal(got, t < deadline)
+    assert 0 < got.sum() < n
+    past = np.asarray(meet_deadline(robot[:3].T, np.full(3, scene.x_min_mm), y[:3], params))
+    assert np.all(past == -np.inf)  # at x_min an item can never be met

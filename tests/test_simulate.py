@@ -204,3 +204,26 @@ def test_continuous__beat_starts_where_and_when_the_previous_ended():
         d = np.hypot(*(res.events.pick_xy[k + 1][0] - res.robot_xy[k]))
         radius = SCENE.corner_radius_mm
         assert first == pytest.approx(d + 300.0 - (4 - np.pi) * min(radius, d / 2), abs=1e-9)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("wait", [False, True])
+def test_simulate_beat__a_plan_batch_equals_a_vmap_over_the_plans(policy, wait):
+    """priority (N, P) simulates P plans of one beat at once (plan axes trailing); it
+    gives what vmapping the one-plan simulation over the plans gives."""
+    p = make_params(SCENE, "bottom_to_top", 9.0, 100.0, dtype=np.float64)
+    items = np.asarray(random_beats(jax.random.PRNGKey(4), SCENE, 1, dtype=np.float64))[0]
+    rng = np.random.default_rng(4)
+    prio = np.stack([rng.permutation(N) for _ in range(12)])  # (P, N)
+    t0, robot = (3.0, np.array([50.0, 120.0])) if wait else (0.0, None)
+    one = jax.jit(jax.vmap(lambda pr: simulate_beat(items, p, policy, t0, robot, priority=pr, wait=wait)))(prio)
+    many = jax.jit(lambda pr: simulate_beat(items, p, policy, t0, robot, priority=pr, wait=wait))(prio.T)
+    np.testing.assert_array_equal(np.asarray(many.events.item).T, np.asarray(one.events.item))
+    np.testing.assert_array_equal(np.asarray(many.misses), np.asarray(one.misses))
+    np.testing.assert_allclose(np.asarray(many.beat_time_s), np.asarray(one.beat_time_s), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(many.lost_t).T, np.asarray(one.lost_t), rtol=1e-12)
+    np.testing.assert_allclose(np.moveaxis(np.asarray(many.events.pick_xy), -1, 0),
+                               np.asarray(one.events.pick_xy), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(many.robot_xy).T, np.asarray(one.robot_xy), rtol=1e-12)
+    if policy == "order":  # the plans differ, so do the beats
+        assert len(set(np.asarray(one.beat_time_s).round(9))) > 1
