@@ -4,9 +4,10 @@
 One step (slot ``i`` of a beat) at decision time ``t`` with the robot at ``P``:
 
 1. Items of the beat that are neither taken nor lost, whose current x is at most
-   ``x_max`` (entered) and that can still be met before ``x_min`` (``t`` before the
-   item's :func:`deltasort_jax.motion.meet_deadline` from ``P``, tabulated once per
-   beat in :class:`BeatTables`), are the candidates. Pending items that
+   ``x_max`` (entered) and that can still be met before ``x_min``
+   (:func:`deltasort_jax.motion.reachable`; for a batch of plans of one beat, ``t``
+   before the item's :func:`deltasort_jax.motion.meet_deadline` from ``P``,
+   tabulated once per beat in :class:`BeatTables`), are the candidates. Pending items that
    can no longer be met are lost now; their loss time is when they cross ``x_min``,
    or the decision time if that is earlier (INTERFACES.md section 3).
 2. If there is no candidate but items of the beat have still to enter, the robot
@@ -29,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .motion import bow_path_length, intercept_time, meet_deadline, move_duration
+from .motion import bow_path_length, intercept_time, meet_deadline, move_duration, reachable
 from .policies import POLICIES, StepView
 from .scene import Params
 
@@ -123,7 +124,12 @@ class BeatTables(NamedTuple):
         deadline: (M + 1, N) :func:`deltasort_jax.motion.meet_deadline` of each item
             from where the beat starts (row 0) and from each slot (row ``i + 1``):
             the robot only ever leaves from one of these, so the reachability test
-            of a step is ``t < deadline[src]``.
+            of a step is ``t < deadline[src]``. ``None`` when not tabulated (one
+            plan): the step then tests reachability itself with the sqrt-free
+            :func:`deltasort_jax.motion.reachable` -- the same inequality (tested),
+            cheaper than filling a table that only one simulation would read. The
+            two forms round differently, so they can disagree only about an item
+            within float rounding of its last reachable instant.
     """
 
     entry_t: Any
@@ -131,14 +137,17 @@ class BeatTables(NamedTuple):
     deadline: Any
 
 
-def beat_tables(x0, y0, params: Params, robot_xy) -> BeatTables:
+def beat_tables(x0, y0, params: Params, robot_xy, tabulate: bool = True) -> BeatTables:
     """The :class:`BeatTables` of a beat whose robot starts at ``robot_xy``.
 
     They depend on the items, the parameters and the start position only: a batch of
-    plans for the same beat (the GA's population) shares one table.
+    plans for the same beat (the GA's population) shares one table. ``tabulate``
+    (static) False leaves ``deadline`` None.
     """
-    sources = jnp.concatenate([jnp.asarray(robot_xy, x0.dtype)[None, :], params.slots_mm.astype(x0.dtype)])
-    deadline = meet_deadline(sources.T[:, :, None], x0[None, :], y0[None, :], params)
+    deadline = None
+    if tabulate:
+        sources = jnp.concatenate([jnp.asarray(robot_xy, x0.dtype)[None, :], params.slots_mm.astype(x0.dtype)])
+        deadline = meet_deadline(sources.T[:, :, None], x0[None, :], y0[None, :], params)
     return BeatTables(entry_t=_entry_time(x0, params), cross_t=_cross_time(x0, params), deadline=deadline)
 
 
@@ -162,15 +171,17 @@ def _col(a, nb: int):
     return a.reshape(a.shape + (1,) * nb)
 
 
-def _candidates(t, done, deadline, entry_t):
+def _candidates(t, done, reach, entry_t):
     """The candidate mask at t and the pending items found lost at t.
 
-    Reachable iff ``t < deadline`` (:func:`deltasort_jax.motion.meet_deadline`);
-    inside once t reaches the entry time (x0 - v t <= x_max), so an item the robot
+    ``reach(t)`` is the reachability mask at t (``t < deadline`` of
+    :func:`deltasort_jax.motion.meet_deadline`, or
+    :func:`deltasort_jax.motion.reachable` at the items' positions then); an item is
+    inside once t reaches its entry time (x0 - v t <= x_max), so an item the robot
     waited for is inside at that instant whatever the rounding.
     """
     pending = ~done
-    ok = t < deadline
+    ok = reach(t)
     return pending & ok & (t >= entry_t), pending & ~ok
 
 
@@ -201,13 +212,17 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     cost_fn = POLICIES[policy]
     inf = jnp.array(jnp.inf, dtype=x0.dtype)
     entry_t, cross_t = col(tables.entry_t), col(tables.cross_t)
-    if wait:
-        deadline = jnp.moveaxis(tables.deadline[carry.src], -1, 0)  # (N, *P)
+    if tables.deadline is None:  # one plan: test where the items are at t
+        def reach(t):
+            return reachable(carry.robot_xy, x0 - params.belt_speed_mm_s * t, y0, params)
     else:
-        deadline = col(row)
+        deadline = jnp.moveaxis(tables.deadline[carry.src], -1, 0) if wait else col(row)  # (N, *P)
+
+        def reach(t):
+            return t < deadline
 
     # 1. candidates now; pending items that cannot be met any more are lost
-    cand, lost_now = _candidates(carry.t, carry.done, deadline, entry_t)
+    cand, lost_now = _candidates(carry.t, carry.done, reach, entry_t)
     lost_t = jnp.where(lost_now, jnp.minimum(cross_t, carry.t), carry.lost_t)
     carry = carry._replace(done=carry.done | lost_now, lost_t=lost_t)
 
@@ -218,7 +233,7 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
         first_entry = jnp.min(jnp.where(pending, entry_t, inf), axis=0)
         must_wait = ~cand.any(axis=0) & pending.any(axis=0) & jnp.isfinite(first_entry)
         t = jnp.where(must_wait, jnp.maximum(carry.t, first_entry), carry.t)
-        cand2, lost_later = _candidates(t, carry.done, deadline, entry_t)
+        cand2, lost_later = _candidates(t, carry.done, reach, entry_t)
         cand = jnp.where(must_wait, cand2, cand)
         lost_later = lost_later & must_wait
         carry = carry._replace(
@@ -340,11 +355,13 @@ def simulate_beat(
     t0 = jnp.asarray(t0, dtype=dtype)
     robot_xy = jnp.asarray(robot_xy, dtype=dtype)
     carry = initial_carry(n, n_pad, t0, robot_xy, plan_shape)
-    tables = beat_tables(x0, y0, params, robot_xy)
+    # tabulate the reachability deadlines only for a plan batch, which shares them
+    tables = beat_tables(x0, y0, params, robot_xy, tabulate=len(plan_shape) > 0)
     step = functools.partial(
         beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, tables=tables, wait=wait
     )
-    carry, ev = jax.lax.scan(step, carry, (params.slots_mm, tables.deadline[:-1]), unroll=unroll)
+    rows = None if tables.deadline is None else tables.deadline[:-1]
+    carry, ev = jax.lax.scan(step, carry, (params.slots_mm, rows), unroll=unroll)
     # a beat ends when its last place dwell ends; items still pending at the end
     # (none in a well-formed beat) are counted as lost at the end of the beat.
     pending = ~carry.done
