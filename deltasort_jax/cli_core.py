@@ -205,8 +205,8 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     robot = jnp.asarray(params.start_xy_mm)
     carry = initial_carry(n, n, 0.0, robot)
     x0, y0 = jnp.asarray(layouts[0, :, 0]), jnp.asarray(layouts[0, :, 1])
-    tables = beat_tables(x0, y0, params, robot)
-    step = jax.jit(lambda c, s, p: beat_step(c, (s, tables.deadline[0]), x0=x0, y0=y0, priority=jnp.arange(n),
+    tables = beat_tables(x0, y0, params, robot, tabulate=False)  # one plan, as simulate_beat does
+    step = jax.jit(lambda c, s, p: beat_step(c, (s, None), x0=x0, y0=y0, priority=jnp.arange(n),
                                              params=p, policy=policy, tables=tables)[1].t_place)
     step(carry, params.slots_mm[0], params).block_until_ready()
     step_lat = _time_it(lambda: step(carry, params.slots_mm[0], params).block_until_ready(), 50)

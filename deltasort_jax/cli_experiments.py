@@ -238,7 +238,7 @@ def cmd_matching_speed(args) -> int:
 # ---------------------------------------------------------------------------------
 # sample sizes of the three pipelines (full: the paper's protocol with statistics)
 FULL = {
-    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 256},
+    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 1000},
     "table3": {"beats": 1000},
     "table4": {"seeds": 200, "beats": 50},
     "matching_speed": {"seeds": 200, "beats": 50, "iters": 10, "grid_seeds": 16, "grid_step": 0.1,
@@ -317,7 +317,7 @@ def register(sub) -> None:
     p.add_argument("--protocol-beats", type=int, default=10, help="beats of the paper's protocol (default 10)")
     p.add_argument("--ges-beats", type=int, default=FULL["table2"]["ges_beats"],
                    help="beats planned by the GA per GES strategy (the first of the sample; default "
-                        f"{FULL['table2']['ges_beats']}; the GA takes ~0.17 s per beat batched on 2 idle CPU cores)")
+                        f"{FULL['table2']['ges_beats']}; the GA takes ~0.11 s per beat batched on 2 idle CPU cores)")
     p.add_argument("--speed", type=float, default=7.0, help="belt speed, mm/s (default 7)")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(TABLE2_STRATEGIES + TABLE2_EXTRA)})")

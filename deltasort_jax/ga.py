@@ -24,10 +24,13 @@ executes it. Here:
   (one compiled program whatever the number of beats, sharded over all JAX devices:
   on a CPU expose the cores with ``jax_num_cpu_devices`` / ``deltasort --devices N``).
 * **Cost.** ``pop_size + generations * (pop_size - elite)`` beat simulations per beat
-  (29 500 at the paper's sizes), each a 60-step scan; the elites' fitness is carried
-  over, single beats skip the simulator's waiting pass (``wait=False``: all items are
-  inside the workspace at the beat's start), all random numbers of a generation come
-  from one ``jax.random.bits`` call.
+  (29 500 at the paper's sizes), each a 60-step scan. A generation's children are
+  simulated together as one plan batch of the beat (:func:`population_fitness`:
+  ``priority`` (N, P), item-major, so the per-step reductions run across contiguous
+  plans and the reachability test is one comparison with the beat's shared deadline
+  table); the elites' fitness is carried over, single beats skip the simulator's
+  waiting pass (``wait=False``: all items are inside the workspace at the beat's
+  start), all random numbers of a generation come from one ``jax.random.bits`` call.
 
 Entry points: :func:`plan_run` (a layout, ``single`` or ``continuous`` mode) and
 :func:`bench_ga` (beats planned per second, beside the NumPy GA of
@@ -341,7 +344,8 @@ def population_fitness(population, items_xy, params, config: GAConfig, t0=0.0, r
     """:func:`plan_fitness` of every plan of a population (P, N) -> (P,), in one
     plan-batched simulation of the beat (:func:`deltasort_jax.simulate.simulate_beat`
     with ``priority`` (N, P): the plans share the beat's tables and the per-step
-    reductions run across contiguous plans). Same numbers as ``vmap(plan_fitness)``.
+    reductions run across contiguous plans). The same numbers as ``vmap(plan_fitness)``,
+    up to the rounding of the reachability test (:class:`deltasort_jax.simulate.BeatTables`).
     """
     ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
     res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
