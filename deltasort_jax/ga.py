@@ -336,6 +336,11 @@ def plan_fitness(perm, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None
     """
     res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks_of(perm),
                         unroll=config.unroll, wait=wait)
+    return _fitness(res, config)
+
+
+def _fitness(res, config: GAConfig):
+    """Beat time plus ``miss_penalty_s`` per lost item, of a simulated plan (batch)."""
     return res.beat_time_s + config.miss_penalty_s * res.misses.astype(res.beat_time_s.dtype)
 
 
@@ -350,7 +355,7 @@ def population_fitness(population, items_xy, params, config: GAConfig, t0=0.0, r
     ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
     res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
                         unroll=config.unroll, wait=wait)
-    return res.beat_time_s + config.miss_penalty_s * res.misses.astype(res.beat_time_s.dtype)
+    return _fitness(res, config)
 
 
 def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None, wait: bool = True):

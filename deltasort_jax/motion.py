@@ -289,6 +289,11 @@ def reachable(from_xy, item_x, item_y, params):
     return (gap > 0) & (d_lim > 0) & (d2 < d_lim * d_lim)
 
 
+def _move_time_to_x_min(from_xy, item_y, params):
+    """T* = T(S(|(x_min, y) - P|)): the move to where an item at y crosses x_min."""
+    return move_duration(_distance(params.x_min_mm, item_y, from_xy[0], from_xy[1]), params)
+
+
 def meet_deadline(from_xy, item_x0, item_y, params):
     """The latest decision time at which each item can still be met inside the
     workspace by a robot leaving ``from_xy``, on the clock where the item is at
@@ -310,8 +315,7 @@ def meet_deadline(from_xy, item_x0, item_y, params):
         deadline in s, shaped like the broadcast of the inputs.
     """
     v = params.belt_speed_mm_s
-    d_star = _distance(params.x_min_mm, item_y, from_xy[0], from_xy[1])
-    t_star = move_duration(d_star, params)
+    t_star = _move_time_to_x_min(from_xy, item_y, params)
     gap = item_x0 - params.x_min_mm
     inv_v = jnp.where(v > 0, 1.0 / jnp.where(v > 0, v, 1.0), jnp.inf)
     return jnp.where(gap > 0, gap * inv_v - t_star, -jnp.inf)
@@ -319,6 +323,5 @@ def meet_deadline(from_xy, item_x0, item_y, params):
 
 def reachable_direct(from_xy, item_x, item_y, params):
     """:func:`reachable` written as the comparison of move and arrival times."""
-    d_star = _distance(params.x_min_mm, item_y, from_xy[0], from_xy[1])
-    t_star = move_duration(d_star, params)
+    t_star = _move_time_to_x_min(from_xy, item_y, params)
     return (item_x - params.x_min_mm) > params.belt_speed_mm_s * t_star

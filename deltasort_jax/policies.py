@@ -9,7 +9,8 @@ downstream item at the beat's start.
 * ``greedy_nc`` -- eqs. 7-8: ``S(B_{i-1} -> A_j) + S(A_j -> B_i)``, positions now.
 * ``greedy``    -- eqs. 11-12: the same minus ``lambda * f(A_j.x)``.
 * ``order``     -- a given pick order (``priority[j]`` = rank of item j), for the GA
-  and for replaying a plan: the first item of the plan still available.
+  and for replaying a plan: the first item of the plan still available (ties in
+  rank go to the lowest index).
 """
 
 from __future__ import annotations
@@ -74,7 +75,12 @@ def greedy_cost(view: StepView, params):  # eq. 11
 
 
 def order_cost(view: StepView, params):
-    return view.priority.astype(view.x.dtype)
+    """``rank * N + index`` as int32: distinct per item, least for the plan's first
+    available item, and the item is the key mod N (an indexed cost, see
+    :data:`INDEXED_COSTS`)."""
+    n = view.priority.shape[0]
+    lanes = jnp.arange(n, dtype=jnp.int32).reshape((n,) + (1,) * (view.priority.ndim - 1))
+    return view.priority.astype(jnp.int32) * n + lanes
 
 
 POLICIES = {
@@ -83,6 +89,10 @@ POLICIES = {
     "greedy": greedy_cost,
     "order": order_cost,
 }
+
+# policies whose cost of item j is a distinct integer congruent to j mod N: the
+# simulator reads the choice off the minimum (one reduction instead of two)
+INDEXED_COSTS = frozenset({"order"})
 
 # the paper's strategy names -> (policy, placement order)
 STRATEGIES = {

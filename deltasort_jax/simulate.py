@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .motion import bow_path_length, intercept_time, meet_deadline, move_duration, reachable
-from .policies import POLICIES, StepView
+from .policies import INDEXED_COSTS, POLICIES, StepView
 from .scene import Params
 
 MODES = ("single", "continuous")
@@ -40,7 +40,9 @@ _FAR_MM = 1e9  # x of the padding items (never entered, never candidates)
 
 
 class StepCarry(NamedTuple):
-    """State carried through the slots of a beat (N items).
+    """State carried through the slots of a beat (N items; for a batch of plans P,
+    see :func:`initial_carry`, the per-item fields are (N, *P), the robot (2, *P) and
+    the per-plan fields (*P)).
 
     Fields:
         t: () clock when the robot is free (after the last place dwell), s.
@@ -243,19 +245,17 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
 
     # 3. the policy's choice, then the two moves
     n_lanes = x0.shape[0]
-    lanes = col(jnp.arange(n_lanes, dtype=jnp.int32))
-    if policy == "order":
-        # integer ranks: one reduction of rank * N + index gives the least rank and,
-        # among equal ranks, the lowest index (as first_argmin would)
-        big = jnp.iinfo(jnp.int32).max
-        key = jnp.where(cand, priority.astype(jnp.int32) * n_lanes + lanes, big)
-        kmin = jnp.min(key, axis=0)
+    view = StepView(x=col(x0) - params.belt_speed_mm_s * t, y=col(y0), robot_xy=carry.robot_xy,
+                    slot_xy=col(slot_xy), priority=priority)
+    cost = cost_fn(view, params)
+    if policy in INDEXED_COSTS:
+        # distinct integer costs = item mod N: the least one is the choice (ties in the
+        # policy's own order were broken by index inside the cost, as first_argmin does)
+        big = jnp.iinfo(cost.dtype).max
+        kmin = jnp.min(jnp.where(cand, cost, big), axis=0)
         j, has = kmin % n_lanes, kmin < big
     else:
-        view = StepView(x=col(x0) - params.belt_speed_mm_s * t, y=col(y0), robot_xy=carry.robot_xy,
-                        slot_xy=col(slot_xy), priority=priority)
-        cost = jnp.where(cand, cost_fn(view, params), inf)
-        j, cmin = first_argmin(cost)
+        j, cmin = first_argmin(jnp.where(cand, cost, inf))
         has = cmin < inf  # candidates have finite costs: one reduction less than cand.any()
 
     item_now = jnp.stack([x0[j] - params.belt_speed_mm_s * t, y0[j]])
@@ -285,7 +285,7 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     new = StepCarry(
         t=jnp.where(has, t_free, carry.t),
         robot_xy=jnp.where(has, slot_c, carry.robot_xy),
-        done=carry.done | ((lanes == j) & has),
+        done=carry.done | ((col(jnp.arange(n_lanes)) == j) & has),
         lost_t=carry.lost_t,
         src=jnp.where(has, carry.step + 1, carry.src),
         step=carry.step + 1,
