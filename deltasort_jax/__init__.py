@@ -6,7 +6,7 @@ Importing the package does not initialise any JAX backend (so the CLI can still
 choose the number of host devices).
 """
 
-from .scene import ORDERS, Params, Scene, load_scene, make_params
+from .model.scene import ORDERS, Params, Scene, load_scene, make_params
 
 __version__ = "0.1.0"
 __all__ = ["ORDERS", "Params", "Scene", "load_scene", "make_params", "__version__"]

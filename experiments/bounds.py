@@ -7,7 +7,7 @@ All options are those of `deltasort bound --help`.
 
 import sys
 
-from deltasort_jax.cli import main
+from deltasort_jax.cli.main import main
 
 if __name__ == "__main__":
     raise SystemExit(main(["bound", *sys.argv[1:]]))

@@ -17,9 +17,9 @@ import json
 import jax
 import numpy as np
 
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.scene import Scene, make_params
-from deltasort_jax.simulate import simulate_run_jit
+from deltasort_jax.engine.simulate import simulate_run_jit
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import Scene, make_params
 
 
 def mean_beat_time(scene, layouts, a_max, policy="fs", order="bottom_to_top", speed=7.0):

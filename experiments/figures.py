@@ -7,7 +7,7 @@ All options are those of `deltasort figures --help`.
 
 import sys
 
-from deltasort_jax.cli import main
+from deltasort_jax.cli.main import main
 
 if __name__ == "__main__":
     raise SystemExit(main(["figures", *sys.argv[1:]]))

@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, settings
 
 jax.config.update("jax_enable_x64", True)
 
-from deltasort_jax.scene import Params  # noqa: E402  (after x64 is on)
-from deltasort_jax.simulate import simulate_run  # noqa: E402
+from deltasort_jax.engine.simulate import simulate_run  # noqa: E402
+from deltasort_jax.model.scene import Params  # noqa: E402  (after x64 is on)
 
 # JAX's own test profile: derandomized (same examples every run), no deadline (the
 # first example of a test pays for compilation); few examples keep the suite fast.

@@ -1,4 +1,4 @@
-"""Optimal and bounding beat times (deltasort_jax.bounds)."""
+"""Optimal and bounding beat times (deltasort_jax.studies.bounds)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from deltasort_jax import bounds
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.scene import load_scene, make_params
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import load_scene, make_params
+from deltasort_jax.studies import bounds
 
 SCENE = load_scene()
 N = SCENE.items_per_beat

@@ -1,12 +1,12 @@
-"""Calibration search of the open scene parameters (deltasort_jax.calibration)."""
+"""Calibration search of the open scene parameters (deltasort_jax.studies.calibration)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from deltasort_jax import calibration as cal
-from deltasort_jax.scene import ORDERS, box_slots, load_scene
+from deltasort_jax.model.scene import ORDERS, box_slots, load_scene
+from deltasort_jax.studies import calibration as cal
 
 SCENE = load_scene()
 

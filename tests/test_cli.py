@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from deltasort_jax.cli import main
-from deltasort_jax.events import EVENT_COLUMNS
-from deltasort_jax.layouts import random_beats, write_layout_csv
-from deltasort_jax.scene import Scene
+from deltasort_jax.cli.main import main
+from deltasort_jax.engine.events import EVENT_COLUMNS
+from deltasort_jax.model.layouts import random_beats, write_layout_csv
+from deltasort_jax.model.scene import Scene
 
 SCENE_KEYS = {
     "x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "belt_y_min_mm", "belt_y_max_mm",

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from deltasort_jax import figures
-from deltasort_jax.cli import main
+from deltasort_jax.cli.main import main
+from deltasort_jax.report import figures
 
 
 def _fake_inputs(out):
@@ -56,8 +56,8 @@ def test_figures_run__reads_table3_and_skips_missing_inputs_with_a_note(tmp_path
 
 def test_cli_analysis__commands_run_end_to_end(tmp_path, capsys):
     """The four commands with tiny sizes, and what their files must hold."""
-    from deltasort_jax import bounds, calibration, lambda_search
-    from deltasort_jax.scene import ORDERS, load_scene
+    from deltasort_jax.model.scene import ORDERS, load_scene
+    from deltasort_jax.studies import bounds, calibration, lambda_search
 
     out = str(tmp_path)
     common = ["--quick", "--out", out, "--no-progress", "--json"]

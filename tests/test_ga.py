@@ -1,4 +1,4 @@
-"""Tests of the GA planner (deltasort_jax.ga) and its NumPy baseline (ga_reference).
+"""Tests of the GA planner (deltasort_jax.planners.ga) and its NumPy baseline (ga_reference).
 
 Small populations and few generations keep the compiled programs few and fast: one
 single-mode program (chunks of 8 beats, whatever the number of beats), one
@@ -14,11 +14,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from deltasort_jax import ga
-from deltasort_jax import ga_reference as ref
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.scene import Scene, make_params
-from deltasort_jax.simulate import simulate_run_jit
+from deltasort_jax.baselines import ga_reference as ref
+from deltasort_jax.engine.simulate import simulate_run_jit
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import Scene, make_params
+from deltasort_jax.planners import ga
 
 SCENE = Scene()
 SMALL = ga.GAConfig(pop_size=16, generations=8, seed_heuristics=True, beat_batch=8, unroll=1)
@@ -287,7 +287,7 @@ def test_no_planner_beats_the_assignment_bound_on_a_static_belt():
     # and the bound is attained: the optimal assignment replayed as a plan
     from scipy.optimize import linear_sum_assignment
 
-    from deltasort_jax.motion import move_duration
+    from deltasort_jax.model.motion import move_duration
 
     slots = np.asarray(params.slots_mm)
     prev = np.concatenate([np.asarray(params.start_xy_mm)[None], slots[:-1]])

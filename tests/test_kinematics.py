@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from deltasort_jax import kinematics
-from deltasort_jax.kinematics import check_points, make_kin, workspace_report
-from deltasort_jax.scene import Scene
+from deltasort_jax.model.scene import Scene
+from deltasort_jax.robot import kinematics
+from deltasort_jax.robot.kinematics import check_points, make_kin, workspace_report
 
 SCENE = Scene()
 KIN = make_kin(SCENE, np.float64)

@@ -1,4 +1,4 @@
-"""Lambda grid and the softmin surrogate (deltasort_jax.lambda_search)."""
+"""Lambda grid and the softmin surrogate (deltasort_jax.studies.lambda_search)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from deltasort_jax import lambda_search as ls
-from deltasort_jax.bounds import stack_params
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.scene import load_scene, make_params
-from deltasort_jax.simulate import simulate_run_jit
+from deltasort_jax.engine.simulate import simulate_run_jit
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import load_scene, make_params
+from deltasort_jax.studies import lambda_search as ls
+from deltasort_jax.studies.bounds import stack_params
 
 SCENE = load_scene()
 K = 3  # beats per continuous run in these tests (one compile of each program)

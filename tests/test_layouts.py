@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from deltasort_jax.layouts import random_beats, random_layouts, read_layout_csv, write_layout_csv
-from deltasort_jax.scene import Scene
-from deltasort_jax.simulate import check_layout
+from deltasort_jax.engine.simulate import check_layout
+from deltasort_jax.model.layouts import random_beats, random_layouts, read_layout_csv, write_layout_csv
+from deltasort_jax.model.scene import Scene
 
 SCENE = Scene()
 L = SCENE.beat_length_mm

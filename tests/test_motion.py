@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from deltasort_jax.motion import (
+from deltasort_jax.model.motion import (
     MT_K,
     bow_path_length,
     bow_point,
@@ -21,7 +21,7 @@ from deltasort_jax.motion import (
     move_duration,
     reachable,
 )
-from deltasort_jax.scene import Scene, make_params
+from deltasort_jax.model.scene import Scene, make_params
 
 V_MAX = 5000.0
 A_MAX = 101655.9
@@ -250,8 +250,8 @@ def test_reachable__agrees_with_solving_the_intercept_near_x_min(speed):
 
 
 def test_reachable__sqrt_free_form_equals_the_time_comparison():
-    from deltasort_jax.motion import reachable, reachable_direct
-    from deltasort_jax.scene import Scene, make_params
+    from deltasort_jax.model.motion import reachable, reachable_direct
+    from deltasort_jax.model.scene import Scene, make_params
 
     rng = np.random.default_rng(7)
     scene = Scene()
@@ -270,7 +270,7 @@ def test_reachable__sqrt_free_form_equals_the_time_comparison():
 def test_meet_deadline__reachable_exactly_while_the_decision_is_before_it(speed):
     """t < meet_deadline(P, x0, y) <=> reachable(P, x0 - v t, y), away from the boundary
     itself (the two forms round differently there), and -inf / +inf at the limits."""
-    from deltasort_jax.motion import meet_deadline, reachable
+    from deltasort_jax.model.motion import meet_deadline, reachable
 
     scene = Scene()
     v = scene.max_belt_speed_mm_s if speed == "max" else speed

@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.numpy_batch import simulate_single_beats_numpy
-from deltasort_jax.scene import Scene, make_params
+from deltasort_jax.baselines.numpy_batch import simulate_single_beats_numpy
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import Scene, make_params
 
 SCENE = Scene()
 RUNS = 200  # the batch shape of tests/test_reference.py: the engine is compiled once

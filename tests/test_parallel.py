@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.parallel import batch_apply, chunk_plan
-from deltasort_jax.scene import Scene, make_params
-from deltasort_jax.simulate import simulate_beat
+from deltasort_jax.engine.simulate import simulate_beat
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import Scene, make_params
+from deltasort_jax.runtime.parallel import batch_apply, chunk_plan
 
 
 def _beat_time(items_xy, params):

@@ -9,8 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from deltasort_jax.layouts import random_beats, random_layouts
-from deltasort_jax.reference import (
+from deltasort_jax.baselines.reference import (
     RefParams,
     bow_length,
     move_time,
@@ -18,7 +17,8 @@ from deltasort_jax.reference import (
     simulate_reference,
     solve_intercept,
 )
-from deltasort_jax.scene import Scene, make_params
+from deltasort_jax.model.layouts import random_beats, random_layouts
+from deltasort_jax.model.scene import Scene, make_params
 
 SCENE = Scene()
 K = 1.0 / math.pi + 0.5

@@ -11,8 +11,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from deltasort_jax.cli import build_parser, main
-from deltasort_jax.tables import PAPER_MATCHING_SPEED, ga_available, paper_table
+from deltasort_jax.cli.main import build_parser, main
+from deltasort_jax.studies.tables import PAPER_MATCHING_SPEED, ga_available, paper_table
 
 REPO = Path(__file__).resolve().parents[1]
 FILES = ["table2_beats.csv", "table2_stats.csv", "table2_samples.csv", "table3.csv", "table3_trend.csv",
@@ -77,7 +77,7 @@ def test_reproduce_tiny__manifest_records_configuration_versions_git_and_times(t
 
 def test_reproduce_tiny__rerun_reuses_every_finished_chunk(tiny_run, monkeypatch):
     _, out = tiny_run
-    from deltasort_jax import parallel
+    from deltasort_jax.runtime import parallel
 
     def no_compute(*a, **k):
         raise AssertionError("a finished chunk was recomputed")

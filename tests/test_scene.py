@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from deltasort_jax.policies import check_policy
-from deltasort_jax.scene import ORDERS, Scene, load_scene, make_params
-from deltasort_jax.simulate import check_layout
+from deltasort_jax.engine.policies import check_policy
+from deltasort_jax.engine.simulate import check_layout
+from deltasort_jax.model.scene import ORDERS, Scene, load_scene, make_params
 
 INTERFACE_KEYS = {
     "x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "belt_y_min_mm", "belt_y_max_mm",

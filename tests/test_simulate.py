@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deltasort_jax import simulate
-from deltasort_jax.layouts import random_beats, random_layouts
-from deltasort_jax.scene import ORDERS, Scene, make_params
-from deltasort_jax.simulate import simulate_beat, simulate_run, simulate_run_jit
+from deltasort_jax.engine import simulate
+from deltasort_jax.engine.simulate import simulate_beat, simulate_run, simulate_run_jit
+from deltasort_jax.model.layouts import random_beats, random_layouts
+from deltasort_jax.model.scene import ORDERS, Scene, make_params
 
 SCENE = Scene()
 N = SCENE.items_per_beat

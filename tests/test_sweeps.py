@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from deltasort_jax import sweeps
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.scene import Scene, make_params
-from deltasort_jax.simulate import simulate_run_jit
+from deltasort_jax.engine.simulate import simulate_run_jit
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.scene import Scene, make_params
+from deltasort_jax.runtime import sweeps
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -129,8 +129,8 @@ def test_greedy_with_lambda_zero__equals_greedy_nc_bit_for_bit():
 _KILL_CHILD = textwrap.dedent("""
     import sys
     import numpy as np
-    from deltasort_jax import sweeps
-    from deltasort_jax.scene import Scene
+    from deltasort_jax.runtime import sweeps
+    from deltasort_jax.model.scene import Scene
 
     cache, out, fresh = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
     scene = Scene()
@@ -193,11 +193,11 @@ def test_sweep__killed_with_sigkill_resumes_to_bit_identical_results(tmp_path):
 
 _DEVICES_CHILD = textwrap.dedent("""
     import sys
-    from deltasort_jax.parallel import set_host_devices
+    from deltasort_jax.runtime.parallel import set_host_devices
     set_host_devices(4)
     import jax
     import numpy as np
-    from deltasort_jax import tables
+    from deltasort_jax.studies import tables
 
     assert len(jax.devices()) == 4, jax.devices()
     out = {}

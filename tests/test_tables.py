@@ -10,11 +10,12 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from deltasort_jax import parallel, tables
-from deltasort_jax.cli import main
-from deltasort_jax.scene import Scene, make_params
-from deltasort_jax.simulate import simulate_run_jit
-from deltasort_jax.sweeps import beats_for_seeds
+from deltasort_jax.cli.main import main
+from deltasort_jax.engine.simulate import simulate_run_jit
+from deltasort_jax.model.scene import Scene, make_params
+from deltasort_jax.runtime import parallel
+from deltasort_jax.runtime.sweeps import beats_for_seeds
+from deltasort_jax.studies import tables
 
 # the chunk sizes of the hidden --tiny / --quick pipelines: compiled programs are shared
 CTX = dict(chunk_single=256, chunk_continuous=32, chunk_ga=2, progress=False)

@@ -12,13 +12,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from deltasort_jax import trajectory as tr
-from deltasort_jax.events import events_frame
-from deltasort_jax.kinematics import ik, make_kin
-from deltasort_jax.layouts import random_beats
-from deltasort_jax.motion import bow_path_length, modified_trapezoid_duration
-from deltasort_jax.scene import Scene, make_params
-from deltasort_jax.simulate import simulate_run_jit
+from deltasort_jax.engine.events import events_frame
+from deltasort_jax.engine.simulate import simulate_run_jit
+from deltasort_jax.model.layouts import random_beats
+from deltasort_jax.model.motion import bow_path_length, modified_trapezoid_duration
+from deltasort_jax.model.scene import Scene, make_params
+from deltasort_jax.robot import trajectory as tr
+from deltasort_jax.robot.kinematics import ik, make_kin
 
 SCENE = Scene()
 PARAMS = make_params(SCENE, dtype=np.float64)
@@ -232,7 +232,7 @@ def test_beat_moves__equal_the_moves_read_back_from_the_event_log():
 
 
 def test_cli__trajectory_workspace_and_joint_report_end_to_end(tmp_path, capsys):
-    from deltasort_jax.cli import main
+    from deltasort_jax.cli.main import main
 
     ev, out, fig, wsfig = (tmp_path / n for n in ("ev.csv", "traj.csv", "fig.png", "ws.png"))
     assert main(["simulate", "--beats", "1", "--policy", "greedy", "--events", str(ev)]) == 0

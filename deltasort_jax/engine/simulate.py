@@ -5,8 +5,8 @@ One step (slot ``i`` of a beat) at decision time ``t`` with the robot at ``P``:
 
 1. Items of the beat that are neither taken nor lost, whose current x is at most
    ``x_max`` (entered) and that can still be met before ``x_min``
-   (:func:`deltasort_jax.motion.reachable`; for a batch of plans of one beat, ``t``
-   before the item's :func:`deltasort_jax.motion.meet_deadline` from ``P``,
+   (:func:`deltasort_jax.model.motion.reachable`; for a batch of plans of one beat, ``t``
+   before the item's :func:`deltasort_jax.model.motion.meet_deadline` from ``P``,
    tabulated once per beat in :class:`BeatTables`), are the candidates. Pending items that
    can no longer be met are lost now; their loss time is when they cross ``x_min``,
    or the decision time if that is earlier (INTERFACES.md section 3).
@@ -30,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .motion import bow_path_length, intercept_time, meet_deadline, move_duration, reachable
+from ..model.motion import bow_path_length, intercept_time, meet_deadline, move_duration, reachable
+from ..model.scene import Params
 from .policies import INDEXED_COSTS, POLICIES, StepView
-from .scene import Params
 
 MODES = ("single", "continuous")
 _LANES = 16  # the item axis is padded to a multiple of this
@@ -123,12 +123,12 @@ class BeatTables(NamedTuple):
     Fields:
         entry_t: (N,) when each item crosses x_max (0 if inside at t = 0), s.
         cross_t: (N,) when each item crosses x_min (inf on a static belt), s.
-        deadline: (M + 1, N) :func:`deltasort_jax.motion.meet_deadline` of each item
+        deadline: (M + 1, N) :func:`deltasort_jax.model.motion.meet_deadline` of each item
             from where the beat starts (row 0) and from each slot (row ``i + 1``):
             the robot only ever leaves from one of these, so the reachability test
             of a step is ``t < deadline[src]``. ``None`` when not tabulated (one
             plan): the step then tests reachability itself with the sqrt-free
-            :func:`deltasort_jax.motion.reachable` -- the same inequality (tested),
+            :func:`deltasort_jax.model.motion.reachable` -- the same inequality (tested),
             cheaper than filling a table that only one simulation would read. The
             two forms round differently, so they can disagree only about an item
             within float rounding of its last reachable instant.
@@ -177,8 +177,8 @@ def _candidates(t, done, reach, entry_t):
     """The candidate mask at t and the pending items found lost at t.
 
     ``reach(t)`` is the reachability mask at t (``t < deadline`` of
-    :func:`deltasort_jax.motion.meet_deadline`, or
-    :func:`deltasort_jax.motion.reachable` at the items' positions then); an item is
+    :func:`deltasort_jax.model.motion.meet_deadline`, or
+    :func:`deltasort_jax.model.motion.reachable` at the items' positions then); an item is
     inside once t reaches its entry time (x0 - v t <= x_max), so an item the robot
     waited for is inside at that instant whatever the rounding.
     """

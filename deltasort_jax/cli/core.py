@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from .policies import check_policy
-from .scene import ORDERS, load_scene, make_params
+from ..engine.policies import check_policy
+from ..model.scene import ORDERS, load_scene, make_params
 
 SIM_POLICIES = ("fs", "greedy_nc", "greedy", "order", "ga")
 
@@ -44,7 +44,7 @@ def cmd_scene(args) -> int:
 
 # ---------------------------------------------------------------------------------
 def _ga_config(args):
-    from .ga import GAConfig
+    from ..planners.ga import GAConfig
 
     kw = {}
     if getattr(args, "pop_size", None) is not None:
@@ -63,11 +63,11 @@ def run_simulation(scene, layout, policy, order, speed, lam, mode, seed=0, prior
     """
     import jax
 
-    from .simulate import simulate_run_jit
+    from ..engine.simulate import simulate_run_jit
 
     params = make_params(scene, order, speed, lam, dtype=dtype)
     if policy == "ga":
-        from .ga import plan_run
+        from ..planners.ga import plan_run
 
         res = plan_run(jax.random.PRNGKey(seed), layout, params, ga_config, mode=mode)
         priority = np.asarray(res.priority)
@@ -81,9 +81,9 @@ def run_simulation(scene, layout, policy, order, speed, lam, mode, seed=0, prior
 def cmd_simulate(args) -> int:
     import jax
 
-    from .events import events_frame, read_plan_csv, write_events_csv
-    from .layouts import random_beats, read_layout_csv
-    from .simulate import MODES, check_layout
+    from ..engine.events import events_frame, read_plan_csv, write_events_csv
+    from ..engine.simulate import MODES, check_layout
+    from ..model.layouts import random_beats, read_layout_csv
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
@@ -140,7 +140,7 @@ def cmd_simulate(args) -> int:
 @functools.cache
 def single_beat_fn(policy: str):
     """Per-beat function (items (N,2), params) -> beat time, for batch_apply."""
-    from .simulate import simulate_beat
+    from ..engine.simulate import simulate_beat
 
     def fn(items_xy, params):
         return simulate_beat(items_xy, params, policy).beat_time_s
@@ -163,10 +163,10 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     import jax
     import jax.numpy as jnp
 
-    from .layouts import random_beats
-    from .numpy_batch import simulate_single_beats_numpy
-    from .parallel import batch_apply, get_devices
-    from .simulate import beat_step, simulate_beat
+    from ..baselines.numpy_batch import simulate_single_beats_numpy
+    from ..engine.simulate import beat_step, simulate_beat
+    from ..model.layouts import random_beats
+    from ..runtime.parallel import batch_apply, get_devices
 
     params = make_params(scene, order, speed, dtype=np.float32)
     layouts = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, batch, dtype=jnp.float32))
@@ -199,7 +199,7 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     one = jax.jit(lambda xy, p: simulate_beat(xy, p, policy).beat_time_s)
     one(layouts[0], params).block_until_ready()
     beat_lat = _time_it(lambda: one(layouts[0], params).block_until_ready(), 20)
-    from .simulate import beat_tables, initial_carry
+    from ..engine.simulate import beat_tables, initial_carry
 
     n = scene.items_per_beat
     robot = jnp.asarray(params.start_xy_mm)
@@ -225,7 +225,7 @@ def cmd_bench(args) -> int:
     speed = scene.belt_speed_mm_s if args.speed is None else args.speed
     make_params(scene, args.order, speed)
     if args.policy == "ga":
-        from .ga import bench_ga
+        from ..planners.ga import bench_ga
 
         out = bench_ga(scene, args.batch, _ga_config(args), seed=args.seed, order=args.order,
                        speed=speed, numpy_beats=args.numpy_beats)

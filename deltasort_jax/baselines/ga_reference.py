@@ -1,6 +1,6 @@
-"""A straightforward NumPy/Python genetic algorithm, the baseline of :func:`deltasort_jax.ga.bench_ga`.
+"""A straightforward NumPy/Python genetic algorithm, the baseline of :func:`deltasort_jax.planners.ga.bench_ga`.
 
-Same encoding, operators, sizes and fitness as :mod:`deltasort_jax.ga` (tournament
+Same encoding, operators, sizes and fitness as :mod:`deltasort_jax.planners.ga` (tournament
 selection, OX1 or PMX crossover, swap and inversion mutation, elitism, fitness =
 beat time + ``miss_penalty_s`` per lost item, the elites' fitness carried over),
 written the way one would write it without JAX: a Python loop over generations and
@@ -9,7 +9,7 @@ the slots, NumPy vectors over the items), float64. Random numbers come from
 ``numpy.random.Generator``, so the runs differ from the JAX GA's draw by draw but
 not in distribution.
 
-The beat simulator here is a NumPy port of :func:`deltasort_jax.simulate.beat_step`
+The beat simulator here is a NumPy port of :func:`deltasort_jax.engine.simulate.beat_step`
 (same step semantics, same closed-form reachability test, same Newton solution of
 eq. 9); the tests check that both give the same beat times. ``vectorized=True``
 evaluates the whole population at once instead ((P, N) arrays per slot), the faster
@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .ga import GAConfig, check_config
+from ..planners.ga import GAConfig, check_config
 
 K_MT = 1.0 / math.pi + 0.5  # v(T_a) = K_MT a_max T_a (integral of eq. 17)
 
@@ -48,7 +48,7 @@ class NpParams(NamedTuple):
 
     @classmethod
     def of(cls, params) -> NpParams:
-        """From a :class:`deltasort_jax.scene.Params` (unbatched)."""
+        """From a :class:`deltasort_jax.model.scene.Params` (unbatched)."""
         f = lambda a: float(np.asarray(a, dtype=np.float64))
         return cls(
             f(params.belt_speed_mm_s), f(params.lam), f(params.a_max_mm_s2), f(params.v_max_mm_s),
@@ -153,7 +153,7 @@ def _policy_cost(policy, x, y, rx, ry, sx, sy, priority, p: NpParams):
 # one beat, one plan: Python loop over slots, NumPy over items
 # ---------------------------------------------------------------------------------
 def simulate_beat_np(items_xy, p: NpParams, policy="order", priority=None, t0=0.0, robot_xy=None):
-    """Simulate one beat (the engine's step semantics; see :mod:`deltasort_jax.simulate`).
+    """Simulate one beat (the engine's step semantics; see :mod:`deltasort_jax.engine.simulate`).
 
     Args:
         items_xy: (N, 2) items at t = 0, mm.
@@ -327,8 +327,8 @@ def plan_beat(seed, items_xy, params, config: GAConfig | None = None, t0=0.0, ro
     Args:
         seed: int or ``numpy.random.Generator``.
         items_xy: (N, 2) items at t = 0, mm.
-        params: :class:`deltasort_jax.scene.Params` or :class:`NpParams`.
-        config: :class:`deltasort_jax.ga.GAConfig` (the same fields as the JAX GA; None = defaults).
+        params: :class:`deltasort_jax.model.scene.Params` or :class:`NpParams`.
+        config: :class:`deltasort_jax.planners.ga.GAConfig` (the same fields as the JAX GA; None = defaults).
         vectorized: evaluate each generation's children in one NumPy call
             (:func:`simulate_population_np`) instead of one simulation per child.
     Returns:

@@ -267,7 +267,7 @@ def box_slots(center, rows, cols, pitch_x, pitch_y, fill, order) -> np.ndarray:
 # ---------------------------------------------------------------------------------
 # TOML loading and presets
 # ---------------------------------------------------------------------------------
-_PRESET_DIR = Path(__file__).with_name("presets")
+_PRESET_DIR = Path(__file__).resolve().parents[1] / "presets"
 
 
 def preset_names() -> list[str]:

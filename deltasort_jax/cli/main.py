@@ -15,10 +15,10 @@ import os
 import sys
 
 COMMAND_MODULES = (
-    "deltasort_jax.cli_core",
-    "deltasort_jax.cli_kinematics",
-    "deltasort_jax.cli_experiments",
-    "deltasort_jax.cli_analysis",
+    "deltasort_jax.cli.core",
+    "deltasort_jax.cli.kinematics",
+    "deltasort_jax.cli.experiments",
+    "deltasort_jax.cli.analysis",
 )
 
 
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .parallel import set_host_devices
+    from ..runtime.parallel import set_host_devices
 
     devices = args.devices if args.devices is not None else _default_devices()
     if devices < 1:

@@ -3,7 +3,7 @@
 The paper leaves open (MODEL.md): a_max, the corner radius R, the dwells, the start
 point O, the box (position, rows x cols, pitch, the two numberings of Fig. 5) and
 where the belt and its item band lie. Every one of them is a traced
-:class:`~deltasort_jax.scene.Params` field (the slots are a traced (N, 2) array), so
+:class:`~deltasort_jax.model.scene.Params` field (the slots are a traced (N, 2) array), so
 a batch of candidate scenes runs through the same two compiled single-beat programs
 (FS and GRS) as one vmapped batch.
 
@@ -29,7 +29,7 @@ numbering (Fig. 5)          by rows (rows along x, stacked in y) or by columns
 ==========================  =================================================
 
 lambda stays at the scene's value (100): in single beats f of eq. 12 is 0 for
-almost every decision (see :mod:`deltasort_jax.lambda_search`).
+almost every decision (see :mod:`deltasort_jax.studies.lambda_search`).
 
 **Objective**: weighted squared error over 12 numbers -- Table 2's mean beat time
 (sigma 0.25 s, about the standard error of a 10-beat mean) and SD (sigma 0.15 s) of
@@ -45,7 +45,7 @@ joint speed or acceleration limits (inverse kinematics along every bow,
 :func:`joint_check`) are dropped; the first top-k within the limits and the default
 are re-scored on fresh, larger samples.
 **Reachability**: on a static belt the exact assignment optimum
-(:func:`deltasort_jax.bounds.static_optimum`) bounds every planner's gain over FS.
+(:func:`deltasort_jax.studies.bounds.static_optimum`) bounds every planner's gain over FS.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.scene import ORDERS, Scene, load_scene, make_params
 from .bounds import _assign, _bar, _static_costs, fs_beats, single_beats
-from .scene import ORDERS, Scene, load_scene, make_params
 
 G_MM_S2 = 9806.65
 GRIDS = ((3, 20), (4, 15), (5, 12), (6, 10), (10, 6), (12, 5), (15, 4), (20, 3))
@@ -88,7 +88,7 @@ def paper_targets():
     """Table 2 means / SDs at 7 mm/s and Table 3's 6 -> 8.5 mm/s change, per strategy."""
     import pandas as pd
 
-    data = Path(__file__).with_name("data")
+    data = (Path(__file__).resolve().parents[1] / "data")
     t2 = pd.read_csv(data / "table2.csv").set_index("beat")
     t3 = pd.read_csv(data / "table3.csv")
     out = {}
@@ -210,7 +210,7 @@ def slot_pattern(rows: int, cols: int, major: str, flip: int, fill: str, order: 
     (``bottom_to_top``) starts at line 0, or at the last line if ``flip``; order 2
     (``top_to_bottom``) visits the lines in reverse. Within a line slots go in +x
     (rows) or +y (columns), alternating line by line for ``serpentine``. With
-    ``rows``, ``flip = 0`` this is :func:`deltasort_jax.scene.box_slots`.
+    ``rows``, ``flip = 0`` this is :func:`deltasort_jax.model.scene.box_slots`.
     """
     xs = np.arange(cols) - (cols - 1) / 2.0
     ys = np.arange(rows) - (rows - 1) / 2.0
@@ -275,7 +275,7 @@ def candidate_params(phys: dict, order: str, speed: float, base: Scene, dtype):
 def candidate_layouts(unit_layout, phys: dict, scene: Scene):
     """(C, K, N, 2): the same beats for every candidate, y mapped into its item band.
 
-    ``unit_layout`` is drawn by :func:`deltasort_jax.layouts.random_beats` for ``scene``
+    ``unit_layout`` is drawn by :func:`deltasort_jax.model.layouts.random_beats` for ``scene``
     (x is the same in every scene; y is rescaled from ``scene``'s band).
     """
     lay = np.asarray(unit_layout)
@@ -320,8 +320,8 @@ JOINT_POINTS = 16  # samples per move (3 per bow segment)
 
 @functools.cache
 def _joint_fn():
+    from ..robot.trajectory import move_peaks
     from .bounds import analysis_jit
-    from .trajectory import move_peaks
 
     def one(a, b, p, z, kin):
         pk = move_peaks(a, b, p, z, kin, JOINT_POINTS)
@@ -334,7 +334,7 @@ def joint_peaks(cands: Candidates, picks, base: Scene, speed: float = 7.0):
     """Peak joint acceleration (rad/s^2) and speed (rad/s) of GRS's moves per candidate.
 
     The 2N moves of one beat per order (O -> pick 1 -> slot 1 -> pick 2 -> ...), each
-    sampled by :func:`deltasort_jax.trajectory.move_peaks` (inverse kinematics along
+    sampled by :func:`deltasort_jax.robot.trajectory.move_peaks` (inverse kinematics along
     the bow with exact derivatives) with the candidate's motion law; one compiled
     program for every candidate.
 
@@ -346,7 +346,7 @@ def joint_peaks(cands: Candidates, picks, base: Scene, speed: float = 7.0):
     """
     c = len(cands)
     try:
-        from .kinematics import make_kin
+        from ..robot.kinematics import make_kin
     except ImportError:
         return np.full(c, np.nan), np.full(c, np.nan), np.ones(c, bool)
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
@@ -415,7 +415,7 @@ def static_gain(cands: Candidates, unit_layout, base: Scene, return_fs: bool = F
     (and, with ``return_fs``, FS's mean static beat time (C, 2 orders), s).
 
     At speed 0 FS picks item i for slot i, so its beat time is the trace of the cost
-    matrix; the optimum is its linear assignment (:mod:`deltasort_jax.bounds`).
+    matrix; the optimum is its linear assignment (:mod:`deltasort_jax.studies.bounds`).
     """
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
     phys = decode(cands, base.h_mm)
@@ -446,7 +446,7 @@ def search(base: Scene, seed: int, n_random: int, generations: int, children: in
     score, so every candidate within the limits ranks before every one beyond them
     (``check_joints=False``: not checked, every candidate counts as within them).
     """
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
 
     rng = np.random.default_rng(seed)
     unit = np.asarray(random_beats(jax.random.PRNGKey(seed), base, beats))
@@ -506,7 +506,7 @@ def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, chi
     Returns:
         (candidates, gains (C, 2) %, FS static mean beat time (C, 2) s).
     """
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
 
     rng = np.random.default_rng(seed + 7)
     unit = np.asarray(random_beats(jax.random.PRNGKey(seed + 3), base, beats))
@@ -534,7 +534,7 @@ def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, chi
 
 def rescore(cands: Candidates, base: Scene, seed: int, beats: int, progress: bool = False):
     """Scores on fresh beats (seed + 1), and the full Table 3 speed grid."""
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
 
     unit = np.asarray(random_beats(jax.random.PRNGKey(seed + 1), base, beats))
     speeds = (6.0, 6.5, 7.0, 7.5, 8.0, 8.5)
@@ -691,11 +691,11 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
 def joint_check(scene: Scene, beats: int = 4, seed: int = 0) -> dict:
     """Do GRS's moves in this scene stay within the robot's joint speed and acceleration
     limits? Peaks over ``beats`` random beats per order at 7 mm/s
-    (:func:`deltasort_jax.trajectory.random_beats_peaks`: inverse kinematics along
+    (:func:`deltasort_jax.robot.trajectory.random_beats_peaks`: inverse kinematics along
     every bow, exact derivatives). Without the trajectory module: ``ok`` is True and
     the peaks are NaN (not checked)."""
     try:
-        from .trajectory import random_beats_peaks
+        from ..robot.trajectory import random_beats_peaks
     except ImportError:
         return {"ok": True, "max_joint_accel_rad_s2": math.nan, "max_joint_speed_rad_s": math.nan,
                 "checked": False}
@@ -713,9 +713,9 @@ def joint_check(scene: Scene, beats: int = 4, seed: int = 0) -> dict:
 
 def _kinematic_check(scene: Scene) -> str:
     """Are all slots, the item band's corners and O reachable by the Delta robot of Table 1
-    (inverse kinematics at the working height, :func:`deltasort_jax.kinematics.check_points`)?"""
+    (inverse kinematics at the working height, :func:`deltasort_jax.robot.kinematics.check_points`)?"""
     try:
-        from .kinematics import check_points
+        from ..robot.kinematics import check_points
     except ImportError:
         return "not checked (no kinematics module)"
     band = [(x, y) for x in (scene.x_min_mm, scene.x_max_mm) for y in (scene.belt_y_min_mm, scene.belt_y_max_mm)]

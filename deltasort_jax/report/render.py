@@ -1,7 +1,7 @@
 """``deltasort reproduce``: run every experiment, then write REPORT.md and manifest.json.
 
 :func:`reproduce` runs Table 2, Table 3, Table 4 and the matching speed
-(:mod:`deltasort_jax.tables`), then, where the modules exist, the analysis steps
+(:mod:`deltasort_jax.studies.tables`), then, where the modules exist, the analysis steps
 ``lambda_search``, ``bounds``, ``calibration`` and ``figures`` (each
 ``run(out_dir, *, quick, seed, progress) -> dict`` and ``report_md(out_dir) -> str``),
 with the same output folder, quick flag and seed. :func:`report_md` builds the
@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .sweeps import atomic_write_text, is_writer
-from .tables import (
+from ..runtime.sweeps import atomic_write_text, is_writer
+from ..studies.tables import (
     PAPER_MATCHING_SPEED,
     TABLE2_STRATEGIES,
     baseline_of,
@@ -47,6 +47,8 @@ from .tables import (
 )
 
 ANALYSIS_STEPS = ("lambda_search", "bounds", "calibration", "figures")
+ANALYSIS_MODULES = {"lambda_search": "deltasort_jax.studies.lambda_search", "bounds": "deltasort_jax.studies.bounds",
+                    "calibration": "deltasort_jax.studies.calibration", "figures": "deltasort_jax.report.figures"}
 VERSION_PACKAGES = ("jax", "jaxlib", "numpy", "optax", "pandas", "matplotlib", "scipy", "tqdm")
 
 
@@ -100,7 +102,7 @@ def _paper_table2_md() -> str:
 
 def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
     """Markdown of Table 2 and the summary findings it supports."""
-    from .scene import Scene
+    from ..model.scene import Scene
 
     scene = scene or Scene()
     beats = _read(out_dir, "table2_beats.csv")
@@ -213,7 +215,7 @@ def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
 
 
 def table3_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
-    from .scene import Scene
+    from ..model.scene import Scene
 
     scene = scene or Scene()
     t3 = _read(out_dir, "table3.csv")
@@ -361,7 +363,7 @@ def matching_md(out_dir: Path) -> tuple[str, list[str]]:
 
 def _why(out_dir: Path, scene) -> str:
     """The structural reason for small gains, with this scene's numbers."""
-    from .motion import MT_K
+    from ..model.motion import MT_K
 
     samples = _read(out_dir, "table2_samples.csv")
     h, r_c = scene.h_mm, scene.corner_radius_mm
@@ -393,7 +395,7 @@ def _why(out_dir: Path, scene) -> str:
 def report_md(out_dir: str | Path, scene=None, manifest: dict | None = None,
               analysis_sections: list[str] | None = None) -> str:
     """REPORT.md from the CSVs in ``out_dir`` (plus the analysis sections, if given)."""
-    from .scene import Scene
+    from ..model.scene import Scene
 
     out_dir = Path(out_dir)
     scene = scene or Scene()
@@ -461,7 +463,7 @@ def package_versions() -> dict[str, str | None]:
 
 
 def git_state() -> dict[str, Any]:
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()
@@ -531,7 +533,7 @@ def reproduce(ctx, *, seed: int, quick: bool, sizes: dict, ga_config=None, steps
                 entry["summary"] = runners[step]()
                 entry["status"] = "ok"
             else:
-                name = f"deltasort_jax.{step}"
+                name = ANALYSIS_MODULES[step]
                 if importlib.util.find_spec(name) is None:
                     entry["status"] = "absent"
                 else:
@@ -550,7 +552,7 @@ def reproduce(ctx, *, seed: int, quick: bool, sizes: dict, ga_config=None, steps
     for step in ANALYSIS_STEPS:
         if step not in steps:
             continue
-        name = f"deltasort_jax.{step}"
+        name = ANALYSIS_MODULES[step]
         if importlib.util.find_spec(name) is None:
             analysis_md.append(f"## {step}\n\nNot available (module {name} is not installed).\n")
             continue

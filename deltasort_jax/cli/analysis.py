@@ -65,8 +65,7 @@ def _finish(args, module, summary) -> int:
 
 
 def cmd_tune_lambda(args) -> int:
-    from . import lambda_search
-
+    from ..studies import lambda_search
     lams = _floats(args.lambdas, "lambdas")
     if lams is not None and any(v < 0 for v in lams):
         raise ValueError(f"lambdas must be >= 0, got {lams}")
@@ -78,8 +77,7 @@ def cmd_tune_lambda(args) -> int:
 
 
 def cmd_bound(args) -> int:
-    from . import bounds
-
+    from ..studies import bounds
     summary = bounds.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                          scene=args.scene, beats=_positive("beats", args.beats),
                          ga_beats=_positive("ga-beats", args.ga_beats, 0))
@@ -87,8 +85,7 @@ def cmd_bound(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from . import calibration
-
+    from ..studies import calibration
     if args.write_preset is not None and not args.write_preset.replace("_", "").isalnum():
         raise ValueError(f"write-preset must be a name of letters, digits and _, got {args.write_preset!r}")
     summary = calibration.run(
@@ -96,7 +93,7 @@ def cmd_calibrate(args) -> int:
         n_random=_positive("candidates", args.candidates), generations=_positive("generations", args.generations, 0),
         beats=_positive("beats", args.beats, 2), top_k=_positive("top-k", args.top_k))
     if args.write_preset:
-        dst = Path(__file__).with_name("presets") / f"{args.write_preset}.toml"
+        dst = (Path(__file__).resolve().parents[1] / "presets") / f"{args.write_preset}.toml"
         text = (Path(args.out) / "paper_fit.toml").read_text().replace(
             'name = "paper_fit"', f'name = "{args.write_preset}"')
         dst.write_text(text)
@@ -105,8 +102,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_figures(args) -> int:
-    from . import figures
-
+    from ..report import figures
     summary = figures.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                           scene=args.scene, beats=_positive("beats", args.beats, 2),
                           ga_beats=_positive("ga-beats", args.ga_beats))

@@ -1,6 +1,6 @@
 """A plain NumPy/Python float64 reference simulator: event by event, slow, obvious.
 
-It is written independently of :mod:`deltasort_jax.simulate`, ``policies`` and the
+It is written independently of :mod:`deltasort_jax.engine.simulate`, ``policies`` and the
 interception/reachability code of ``motion``: only the closed forms of the model
 (MODEL.md) are re-implemented here, each in a few lines of plain Python floats.
 Where the engine takes shortcuts, this module does the obvious thing instead:
@@ -63,7 +63,7 @@ class RefParams:
 
     @classmethod
     def from_params(cls, params: Any) -> RefParams:
-        """From a :class:`deltasort_jax.scene.Params` (unbatched; any float dtype)."""
+        """From a :class:`deltasort_jax.model.scene.Params` (unbatched; any float dtype)."""
         if isinstance(params, RefParams):
             return params
         kw = {}
@@ -217,7 +217,7 @@ def simulate_beat_reference(
 
     Args:
         items_xy: (N, 2) item positions at t = 0 of the run's clock, mm.
-        params: :class:`deltasort_jax.scene.Params` (unbatched) or :class:`RefParams`.
+        params: :class:`deltasort_jax.model.scene.Params` (unbatched) or :class:`RefParams`.
         policy: ``fs``, ``greedy_nc``, ``greedy`` or ``order``.
         t0: when the beat starts (robot free), s.
         robot_xy: (2,) robot position at t0 (default ``start_xy_mm``).
@@ -347,7 +347,7 @@ def simulate_reference(layout_xy, params: Any, policy: str, mode: str = "single"
 
     Args:
         layout_xy: (K, N, 2) items of K beats at t = 0 (beat k owns row k), mm.
-        params: unbatched :class:`deltasort_jax.scene.Params` or :class:`RefParams`.
+        params: unbatched :class:`deltasort_jax.model.scene.Params` or :class:`RefParams`.
         policy: ``fs``, ``greedy_nc``, ``greedy`` or ``order``.
         mode: ``single`` -- each beat from t = 0 at ``start_xy_mm``; ``continuous`` --
             beat k + 1 starts when beat k ends, where it ended.

@@ -8,7 +8,7 @@ executes it. Here:
   ``perm[r]`` is the item to pick at rank ``r``. Slots are filled in the fixed
   placement order (``params.slots_mm``, Fig. 5), so the permutation is the plan.
 * **Fitness** is the engine's own beat simulation, nothing else:
-  :func:`deltasort_jax.simulate.simulate_beat` with the ``order`` policy and
+  :func:`deltasort_jax.engine.simulate.simulate_beat` with the ``order`` policy and
   ``priority = rank`` (``rank[perm[r]] = r``): at each slot the first item of the
   plan that is still available is picked, with the conveyor moving, interception
   (eq. 9) and lost items included. ``fitness = beat time + miss_penalty_s * misses``
@@ -20,7 +20,7 @@ executes it. Here:
 * **Shape** after evosax: :func:`init` / :func:`ask` / :func:`tell` with explicit keys
   and the small :class:`GAState`; generations run inside ``lax.scan``; one beat is
   planned by the pure :func:`plan_beat`, which is ``vmap``-ped over beats (and keys)
-  in chunks of ``config.beat_batch`` beats by :func:`deltasort_jax.parallel.batch_apply`
+  in chunks of ``config.beat_batch`` beats by :func:`deltasort_jax.runtime.parallel.batch_apply`
   (one compiled program whatever the number of beats, sharded over all JAX devices:
   on a CPU expose the cores with ``jax_num_cpu_devices`` / ``deltasort --devices N``).
 * **Cost.** ``pop_size + generations * (pop_size - elite)`` beat simulations per beat
@@ -34,7 +34,7 @@ executes it. Here:
 
 Entry points: :func:`plan_run` (a layout, ``single`` or ``continuous`` mode) and
 :func:`bench_ga` (beats planned per second, beside the NumPy GA of
-:mod:`deltasort_jax.ga_reference`).
+:mod:`deltasort_jax.baselines.ga_reference`).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .simulate import MODES, simulate_beat
+from ..engine.simulate import MODES, simulate_beat
 
 CROSSOVERS = ("ox1", "pmx")
 
@@ -347,10 +347,10 @@ def _fitness(res, config: GAConfig):
 def population_fitness(population, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None,
                        wait: bool = True):
     """:func:`plan_fitness` of every plan of a population (P, N) -> (P,), in one
-    plan-batched simulation of the beat (:func:`deltasort_jax.simulate.simulate_beat`
+    plan-batched simulation of the beat (:func:`deltasort_jax.engine.simulate.simulate_beat`
     with ``priority`` (N, P): the plans share the beat's tables and the per-step
     reductions run across contiguous plans). The same numbers as ``vmap(plan_fitness)``,
-    up to the rounding of the reachability test (:class:`deltasort_jax.simulate.BeatTables`).
+    up to the rounding of the reachability test (:class:`deltasort_jax.engine.simulate.BeatTables`).
     """
     ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
     res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
@@ -375,7 +375,7 @@ def plan_beat(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=None, wa
     Args:
         key: PRNG key.
         items_xy: (N, 2) item positions at t = 0 of the run's clock, mm.
-        params: :class:`deltasort_jax.scene.Params` (unbatched).
+        params: :class:`deltasort_jax.model.scene.Params` (unbatched).
         config: :class:`GAConfig`.
         t0: () when the beat starts, s.
         robot_xy: (2,) robot position at t0 (default ``params.start_xy_mm``).
@@ -420,7 +420,7 @@ def plan_and_replay(key, items_xy, params, config: GAConfig, t0=0.0, robot_xy=No
 
     Returns:
         (:class:`GAResult` of one beat (no leading axis), the replay's
-        :class:`deltasort_jax.simulate.BeatResult`).
+        :class:`deltasort_jax.engine.simulate.BeatResult`).
     """
     perm, fit, hist = plan_beat(key, items_xy, params, config, t0, robot_xy, wait)
     pri = ranks_of(perm)
@@ -475,18 +475,18 @@ def plan_run(key, layout_xy, params, config: GAConfig = GAConfig(), mode: str = 
             in a tie between two near-equal plans; the tests check exact equality in
             float64 with a fixed chunk).
         layout_xy: (K, N, 2) items of K beats at t = 0, mm (x ascending per beat).
-        params: :class:`deltasort_jax.scene.Params` (unbatched); its dtype is used.
+        params: :class:`deltasort_jax.model.scene.Params` (unbatched); its dtype is used.
         config: :class:`GAConfig` (``None`` = defaults).
         mode: ``single`` -- beats independent, each from t = 0 at ``start_xy_mm``,
             planned ``config.beat_batch`` at a time (vmapped chunks, sharded over
-            ``devices``, default all, by :func:`deltasort_jax.parallel.batch_apply`;
+            ``devices``, default all, by :func:`deltasort_jax.runtime.parallel.batch_apply`;
             one compile whatever K); ``continuous`` -- a ``lax.scan`` over beats, each
             planned at its start (t0 = previous beat's end, robot at its end point).
     Returns:
         :class:`GAResult` of numpy arrays; ``beat_time_s`` and ``misses`` come from
         replaying ``priority`` with the ``order`` policy.
     """
-    from .parallel import batch_apply
+    from ..runtime.parallel import batch_apply
 
     config = check_config(config)
     if mode not in MODES:
@@ -524,17 +524,17 @@ def static_assignment_bound(layout_xy, params) -> np.ndarray:
     sum of ``C[i, j] = T(B_{i-1} -> A_j) + pick_dwell + T(A_j -> B_i) + place_dwell``
     over its (slot, item) pairs, and the optimum is a linear assignment problem
     (``scipy.optimize.linear_sum_assignment``). Move durations are the engine's
-    (:func:`deltasort_jax.motion.move_duration`), in float64.
+    (:func:`deltasort_jax.model.motion.move_duration`), in float64.
 
     Args:
         layout_xy: (K, N, 2) items, mm.
-        params: :class:`deltasort_jax.scene.Params` (its belt speed is ignored).
+        params: :class:`deltasort_jax.model.scene.Params` (its belt speed is ignored).
     Returns:
         (K,) optimal beat times, s (float64).
     """
     from scipy.optimize import linear_sum_assignment
 
-    from .motion import move_duration
+    from ..model.motion import move_duration
 
     p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
     layout = np.asarray(layout_xy, dtype=np.float64)
@@ -563,7 +563,7 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
 
     Everything runs in this call on the same random single beats (``seed``): the JAX
     GA on ``batch`` beats (after compilation; float32), the latency of planning one
-    beat (compiled separately), and :mod:`deltasort_jax.ga_reference` with the same
+    beat (compiled separately), and :mod:`deltasort_jax.baselines.ga_reference` with the same
     population, generations and operators on the first ``numpy_beats`` of them
     (float64; the straightforward one-simulation-per-child form, and with
     ``numpy_vectorized`` also the population-vectorised NumPy form). ``dtype`` is the
@@ -581,10 +581,10 @@ def bench_ga(scene, batch: int, config: GAConfig = GAConfig(), seed: int = 0, or
         ``numpy_vectorized``, ``numpy_vectorized_seconds_per_beat`` and
         ``ratio_vs_numpy_vectorized``.
     """
-    from . import ga_reference
-    from .layouts import random_beats
-    from .scene import make_params
-    from .simulate import simulate_run_jit
+    from ..baselines import ga_reference
+    from ..engine.simulate import simulate_run_jit
+    from ..model.layouts import random_beats
+    from ..model.scene import make_params
 
     config = check_config(config)
     _int_in("batch", batch, 1, 10_000_000)
@@ -670,9 +670,9 @@ def static_gap(scene, n_beats: int = 100, config: GAConfig = GAConfig(), seed: i
         to 1e-6 s (``ga_optimal_share``), and the smallest slack of any planner over the
         bound (``min_slack_s``, >= 0 up to rounding: nobody beats the optimum).
     """
-    from .layouts import random_beats
-    from .scene import make_params
-    from .simulate import simulate_run_jit
+    from ..engine.simulate import simulate_run_jit
+    from ..model.layouts import random_beats
+    from ..model.scene import make_params
 
     config = check_config(config)
     _int_in("n_beats", n_beats, 1, 10_000_000)

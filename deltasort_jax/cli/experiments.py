@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .tables import (
+from ..studies.tables import (
     MATCHING_STRATEGIES,
     TABLE2_EXTRA,
     TABLE2_STRATEGIES,
@@ -65,10 +65,10 @@ def _strategies(text: list[str] | None, default):
 
 
 def make_context(args, quick: bool = False):
-    """Validate the common options and build a :class:`deltasort_jax.tables.Context`."""
-    from .scene import load_scene
-    from .sweeps import check_seed
-    from .tables import Context
+    """Validate the common options and build a :class:`deltasort_jax.studies.tables.Context`."""
+    from ..model.scene import load_scene
+    from ..runtime.sweeps import check_seed
+    from ..studies.tables import Context
 
     scene = load_scene(args.scene)
     check_seed(args.seed)
@@ -91,7 +91,7 @@ def start_jax(args) -> None:
     """Distributed init (if asked), the on-disk compilation cache, the output folder."""
     import jax
 
-    from .sweeps import maybe_init_distributed
+    from ..runtime.sweeps import maybe_init_distributed
 
     maybe_init_distributed()
     out = Path(args.out)
@@ -107,11 +107,11 @@ def start_jax(args) -> None:
 
 
 def ga_config_from(args, quick: bool = False):
-    from .tables import ga_available
+    from ..studies.tables import ga_available
 
     if not ga_available():
         return None
-    from .ga import GAConfig
+    from ..planners.ga import GAConfig
 
     kw = {}
     if quick:
@@ -134,8 +134,8 @@ def _done(name: str, out: Path, files: list[str], t0: float) -> None:
 # the four experiments
 # ---------------------------------------------------------------------------------
 def validate_table2(args, ctx):
-    from .policies import STRATEGIES
-    from .tables import check_count, check_speeds, check_strategies
+    from ..engine.policies import STRATEGIES
+    from ..studies.tables import check_count, check_speeds, check_strategies
 
     check_count("beats", args.beats, 2, 10_000_000)
     check_count("protocol-beats", args.protocol_beats, 1, args.beats)
@@ -150,7 +150,7 @@ def cmd_table2(args) -> int:
     validate_table2(args, ctx)
     ga = ga_config_from(args)
     start_jax(args)
-    from .tables import run_table2
+    from ..studies.tables import run_table2
 
     run_table2(ctx, seed=args.seed, beats=args.beats, protocol_beats=args.protocol_beats,
                ges_beats=args.ges_beats, speed=args.speed,
@@ -160,7 +160,7 @@ def cmd_table2(args) -> int:
 
 
 def validate_table3(args, ctx):
-    from .tables import check_count, check_speeds, check_strategies, policy_strategies
+    from ..studies.tables import check_count, check_speeds, check_strategies, policy_strategies
 
     check_count("beats", args.beats, 2, 10_000_000)
     check_speeds(args.speeds, ctx.scene)
@@ -172,7 +172,7 @@ def cmd_table3(args) -> int:
     ctx = make_context(args)
     validate_table3(args, ctx)
     start_jax(args)
-    from .tables import run_table3
+    from ..studies.tables import run_table3
 
     run_table3(ctx, seed=args.seed, beats=args.beats, speeds=args.speeds,
                strategies=_strategies(args.strategies, TABLE3_STRATEGIES))
@@ -181,7 +181,7 @@ def cmd_table3(args) -> int:
 
 
 def validate_table4(args, ctx):
-    from .tables import check_count, check_speeds, check_strategies, policy_strategies
+    from ..studies.tables import check_count, check_speeds, check_strategies, policy_strategies
 
     check_count("seeds", args.seeds, 1, 10_000_000)
     check_count("beats", args.beats, 1, 100_000)
@@ -194,7 +194,7 @@ def cmd_table4(args) -> int:
     ctx = make_context(args)
     validate_table4(args, ctx)
     start_jax(args)
-    from .tables import run_table4
+    from ..studies.tables import run_table4
 
     run_table4(ctx, seed=args.seed, seeds=args.seeds, beats=args.beats, speeds=args.speeds,
                strategies=_strategies(args.strategies, TABLE4_STRATEGIES))
@@ -203,7 +203,7 @@ def cmd_table4(args) -> int:
 
 
 def validate_matching(args, ctx):
-    from .tables import check_count, check_speeds, check_strategies, policy_strategies
+    from ..studies.tables import check_count, check_speeds, check_strategies, policy_strategies
 
     check_count("seeds", args.seeds, 1, 10_000_000)
     check_count("beats", args.beats, 1, 100_000)
@@ -223,7 +223,7 @@ def cmd_matching_speed(args) -> int:
     ctx = make_context(args)
     validate_matching(args, ctx)
     start_jax(args)
-    from .tables import run_matching_speed
+    from ..studies.tables import run_matching_speed
 
     run_matching_speed(ctx, seed=args.seed, seeds=args.seeds, beats=args.beats, bracket=tuple(args.bracket),
                        iters=args.iters, grid_seeds=args.grid_seeds, grid_step=args.grid_step,
@@ -266,7 +266,7 @@ STEPS = ("table2", "table3", "table4", "matching-speed", "lambda_search", "bound
 
 
 def cmd_reproduce(args) -> int:
-    from .report import reproduce
+    from ..report.render import reproduce
 
     ctx = make_context(args, quick=args.quick or args.tiny)
     steps = STEPS if args.steps is None else tuple(_strategies([args.steps], ()))
@@ -275,7 +275,7 @@ def cmd_reproduce(args) -> int:
             raise ValueError(f"steps must be among {', '.join(STEPS)}, got {s!r}")
     ga = ga_config_from(args, quick=args.quick)
     if ga is not None and args.tiny:
-        from .ga import GAConfig
+        from ..planners.ga import GAConfig
 
         ga = GAConfig(**{**TINY_GA, "unroll": 1})
     start_jax(args)

@@ -8,7 +8,7 @@ from t = 0 at ``start_xy_mm``, all items inside the workspace at the start, so t
 robot never waits for an arrival): at each slot, pending items that can no longer be
 met before ``x_min`` are lost, the policy's cost is taken over the remaining entered
 items at the decision time, the robot meets the chosen item (eq. 9, Newton steps as
-in :func:`deltasort_jax.motion.intercept_time`), dwells, carries it along a bow to
+in :func:`deltasort_jax.model.motion.intercept_time`), dwells, carries it along a bow to
 the slot and dwells again.
 """
 
@@ -41,7 +41,7 @@ def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -
 
     Args:
         layouts: (B, N, 2) item positions at t = 0, mm (x in (x_min, x_max]).
-        params: unbatched :class:`deltasort_jax.scene.Params` with NumPy fields;
+        params: unbatched :class:`deltasort_jax.model.scene.Params` with NumPy fields;
             ``slots_mm`` is (N, 2). Their dtype should match ``layouts``'.
         policy: ``fs``, ``greedy_nc`` or ``greedy``.
     Returns:

@@ -7,7 +7,7 @@ matching speed, when a backlog pushes items past ``x = 0``. So both tuners score
 continuous runs of K beats (Table 4's setting).
 
 * **Grid** (:func:`lambda_grid`): lambda x belt speed x placement order x stream seed,
-  all traced :class:`~deltasort_jax.scene.Params` fields or batched inputs of ONE
+  all traced :class:`~deltasort_jax.model.scene.Params` fields or batched inputs of ONE
   compiled program (the exact simulator, policy ``greedy``, mode ``continuous``).
   lambda = 0 is GRS-NC. Scored by the matching speed (largest grid speed below the
   first speed with a miss) and the total time of the run.
@@ -17,9 +17,9 @@ continuous runs of K beats (Table 4's setting).
   (capped by the mass the item has left, :func:`capped_softmin`) and advances the
   clock by the ``w``-expected step duration; items are taken and lost fractionally
   (an item's "availability" mass). The losses use a
-  logistic of the reachability margin of :func:`deltasort_jax.motion.reachable`
-  instead of its step. The cost ``L`` is :func:`deltasort_jax.policies.greedy_cost`
-  and every duration comes from :mod:`deltasort_jax.motion` -- no second copy of the
+  logistic of the reachability margin of :func:`deltasort_jax.model.motion.reachable`
+  instead of its step. The cost ``L`` is :func:`deltasort_jax.engine.policies.greedy_cost`
+  and every duration comes from :mod:`deltasort_jax.model.motion` -- no second copy of the
   physics. As temperature and margin scale go to 0 the surrogate is the exact
   simulator (tested). ``log(lambda)`` is optimised with ``optax.adam`` on the
   expected beat time plus a penalty per lost item, with an annealed temperature;
@@ -39,9 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .motion import intercept_time, move_duration
-from .policies import StepView, greedy_cost
-from .scene import ORDERS, Scene, load_scene, make_params
+from ..engine.policies import StepView, greedy_cost
+from ..model.motion import intercept_time, move_duration
+from ..model.scene import ORDERS, Scene, load_scene, make_params
 
 ORDER_TAG = {"bottom_to_top": "1", "top_to_bottom": "2"}
 RUN_CHUNK = 32  # continuous runs per compiled call (the batch is padded to a multiple)
@@ -72,7 +72,7 @@ TRACE_COUNT = {"continuous": 0}
 
 
 def _continuous_one(stream_xy, params):
-    from .simulate import simulate_run
+    from ..engine.simulate import simulate_run
 
     TRACE_COUNT["continuous"] += 1  # runs at trace time only (the no-retrace test)
     r = simulate_run(stream_xy, params, "greedy", "continuous")
@@ -143,7 +143,7 @@ def grid_params(scene: Scene, orders, lambdas, speeds, n_seeds: int, dtype=None)
 
 def stream_layouts(scene: Scene, seed: int, n_seeds: int, n_beats: int, dtype=None):
     """(S, K, N, 2): one continuous stream per ``fold_in(PRNGKey(seed), s)``."""
-    from .layouts import random_layouts
+    from ..model.layouts import random_layouts
 
     return np.asarray(random_layouts(jax.random.PRNGKey(seed), scene, n_seeds, n_beats, stream=True,
                                      dtype=dtype or _dtype()))
@@ -241,7 +241,7 @@ class SoftCarry(NamedTuple):
 def _soft_reach(t, robot_xy, x0, y0, params, reach_scale_mm):
     """Item x at t, entry mask, and a smooth "still reachable" weight in (0, 1).
 
-    The margin is the inequality of :func:`deltasort_jax.motion.reachable`
+    The margin is the inequality of :func:`deltasort_jax.model.motion.reachable`
     (``x - x_min - v T(|(x_min, y) - P|)``, mm); its logistic with scale
     ``reach_scale_mm`` tends to the exact step as the scale goes to 0.
     """
@@ -312,13 +312,13 @@ def capped_softmin(cost, avail, cand, temperature, iterations: int = 60):
 
 def soft_beat_step(carry: SoftCarry, slot_xy, *, x0, y0, params, temperature, reach_scale_mm,
                    eps: float = 1e-6, intercept_iterations: int = 3):
-    """One relaxed step of :func:`deltasort_jax.simulate.beat_step` (greedy policy).
+    """One relaxed step of :func:`deltasort_jax.engine.simulate.beat_step` (greedy policy).
 
     Differences from the exact step, all of which vanish as ``temperature`` and
     ``reach_scale_mm`` go to 0: items are lost with weight ``1 - p_ok`` (logistic of
     the reachability margin) instead of all-or-nothing; the pick is a distribution
     ``w = softmax(-L / temperature)`` over available items, capped by their mass
-    (``L`` = eq. 11, via :func:`deltasort_jax.policies.greedy_cost`) instead of the
+    (``L`` = eq. 11, via :func:`deltasort_jax.engine.policies.greedy_cost`) instead of the
     argmin; the clock
     advances by the ``w``-expected step duration (eq. 9 interception, dwells, place
     move: the same motion-law functions); each item's availability shrinks by ``w``.
@@ -372,7 +372,7 @@ def soft_beat_step(carry: SoftCarry, slot_xy, *, x0, y0, params, temperature, re
 
 
 def soft_simulate_beat(items_xy, params, temperature, reach_scale_mm, t0=0.0, robot_xy=None):
-    """Relaxed :func:`deltasort_jax.simulate.simulate_beat` (greedy): ``lax.scan`` of
+    """Relaxed :func:`deltasort_jax.engine.simulate.simulate_beat` (greedy): ``lax.scan`` of
     :func:`soft_beat_step` over the slots.
 
     Returns:
@@ -393,7 +393,7 @@ def soft_simulate_beat(items_xy, params, temperature, reach_scale_mm, t0=0.0, ro
 
 
 def soft_simulate_run(layout_xy, params, temperature, reach_scale_mm, mode: str = "continuous"):
-    """Relaxed :func:`deltasort_jax.simulate.simulate_run` (greedy).
+    """Relaxed :func:`deltasort_jax.engine.simulate.simulate_run` (greedy).
 
     Returns:
         beat_time_s (K,), t_end_s (K,), lost (K,) lost mass per beat.

@@ -1,9 +1,9 @@
 """Joint-space trajectories of planned moves: the paper's InverseTrajectory and
 OutputTrajectory (Algorithm 1, lines 12-13).
 
-A pick or place move is the engine's bow path (:func:`deltasort_jax.motion.bow_point`)
+A pick or place move is the engine's bow path (:func:`deltasort_jax.model.motion.bow_point`)
 travelled with the engine's modified trapezoidal law
-(:func:`deltasort_jax.motion.modified_trapezoid_profile`); nothing of the physics is
+(:func:`deltasort_jax.model.motion.modified_trapezoid_profile`); nothing of the physics is
 written again here. Composing them with the inverse kinematics gives
 ``theta(t) = IK(bow_point(s(t)))``; joint speeds and accelerations are its exact first
 and second time derivatives, by nested forward-mode differentiation (``jax.jvp``) --
@@ -35,15 +35,15 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from .kinematics import Kin, ik, ik_margin, make_kin
-from .motion import (
+from ..model.motion import (
     bow_path_length,
     bow_point,
     effective_corner_radius,
     modified_trapezoid_duration,
     modified_trapezoid_profile,
 )
-from .scene import Params, Scene, make_params
+from ..model.scene import Params, Scene, make_params
+from .kinematics import Kin, ik, ik_margin, make_kin
 
 MOVE_KINDS = ("pick", "place")
 TRAJECTORY_COLUMNS = (
@@ -179,8 +179,8 @@ def segment_times(start_xy, end_xy, params: Params):
     """Times (6,) at which a bow move enters its five segments (up, corner arc,
     across, corner arc, down) and ends, s since the move's start.
 
-    The segment lengths are those of :func:`deltasort_jax.motion.bow_point` (with
-    :func:`deltasort_jax.motion.effective_corner_radius`).
+    The segment lengths are those of :func:`deltasort_jax.model.motion.bow_point` (with
+    :func:`deltasort_jax.model.motion.effective_corner_radius`).
     """
     d = jnp.sqrt(jnp.sum((end_xy - start_xy) ** 2))
     path = bow_path_length(d, params.h_mm, params.corner_radius_mm)
@@ -228,7 +228,7 @@ def beat_moves(events, start_xy):
     """The 2N moves of one simulated beat (simulator outputs, jnp).
 
     Args:
-        events: :class:`deltasort_jax.simulate.SlotEvents` of one beat, fields (N,)
+        events: :class:`deltasort_jax.engine.simulate.SlotEvents` of one beat, fields (N,)
             or (N, 2); empty slots hold ``item = -1`` and NaN.
         start_xy: (2,) where the robot is at the beat's start.
     Returns:
@@ -261,9 +261,9 @@ def _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points):
 
 @functools.cache
 def _beat_report_fn(policy: str, n_points: int):
-    """Per-beat function for :func:`deltasort_jax.parallel.batch_apply`: simulate a
+    """Per-beat function for :func:`deltasort_jax.runtime.parallel.batch_apply`: simulate a
     single beat, then the peaks of its 2N moves."""
-    from .simulate import simulate_beat
+    from ..engine.simulate import simulate_beat
 
     def fn(items_xy, params, work_z_mm, kin):
         res = simulate_beat(items_xy, params, policy, wait=False)
@@ -516,15 +516,15 @@ def random_beats_peaks(scene: Scene, n_beats: int, policy: str = "greedy", order
 
     One jitted program per chunk of beats (simulate, then vmap over the 2N moves and
     the ``n_points`` samples of each), sharded over the JAX devices
-    (:func:`deltasort_jax.parallel.batch_apply`).
+    (:func:`deltasort_jax.runtime.parallel.batch_apply`).
 
     Returns:
         (peaks, valid, meta): :class:`MovePeaks` with leading axes (K, 2N), the (K, 2N)
         mask of moves that happened, and the arrays beat (K, 2N), slot, kind.
     """
-    from .layouts import random_beats
-    from .parallel import batch_apply
-    from .policies import check_policy
+    from ..engine.policies import check_policy
+    from ..model.layouts import random_beats
+    from ..runtime.parallel import batch_apply
 
     check_policy(policy, ("fs", "greedy_nc", "greedy"))
     _check_points(n_points)

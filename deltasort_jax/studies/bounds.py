@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .motion import MT_K, intercept_time, move_duration, reachable
-from .scene import ORDERS, Scene, load_scene, make_params
-from .simulate import simulate_beat
+from ..engine.simulate import simulate_beat
+from ..model.motion import MT_K, intercept_time, move_duration, reachable
+from ..model.scene import ORDERS, Scene, load_scene, make_params
 
 BIG_S = 1.0e6  # cost of an (slot, item) pair that no schedule can realise, s
 PAPER_GAINS_PCT = {"GRS1": 5.18, "GES1": 9.87, "GRS2": 10.32, "GES2": 10.61}  # Table 2
@@ -177,7 +177,7 @@ def static_cost_matrix(items_xy, params):
 
     Args:
         items_xy: (N, 2) item positions, mm.
-        params: :class:`deltasort_jax.scene.Params` (the belt speed is ignored).
+        params: :class:`deltasort_jax.model.scene.Params` (the belt speed is ignored).
     Returns:
         (N slots, N items) step durations including both dwells, s.
     """
@@ -190,7 +190,7 @@ def static_cost_matrix(items_xy, params):
 def moving_cost_matrix(items_xy, params, t_start):
     """C[i, j]: exact duration of step i if it starts at ``t_start[i]`` and takes item j.
 
-    Same laws as :func:`deltasort_jax.simulate.beat_step`: the robot leaves
+    Same laws as :func:`deltasort_jax.engine.simulate.beat_step`: the robot leaves
     ``B_{i-1}`` at ``t_start[i]``, meets the item (eq. 9, :func:`intercept_time`),
     dwells, carries it to ``B_i``, dwells. Pairs where the item cannot be met inside
     the workspace cost :data:`BIG_S`.
@@ -499,7 +499,7 @@ def evaluate_bounds(scene: Scene, layout, speeds=(0.0, 7.0), ga_beats: int = 0, 
         speeds: belt speeds, mm/s (0 = static: the assignment optimum is exact).
         ga_beats: plan the first ``ga_beats`` beats with the GA too (0: no GA), at the
             belt speeds ``ga_speeds``.
-        ga_config: :class:`deltasort_jax.ga.GAConfig` (default: the paper's 100 x 300).
+        ga_config: :class:`deltasort_jax.planners.ga.GAConfig` (default: the paper's 100 x 300).
     Returns:
         a pandas DataFrame, one row per (order, speed, beat); with
         ``return_ga_history`` also the GA's best-so-far fitness per generation (or None).
@@ -568,7 +568,7 @@ def evaluate_bounds(scene: Scene, layout, speeds=(0.0, 7.0), ga_beats: int = 0, 
 
 
 def _ga_beat_times(layout, params, ga_config, seed):
-    from . import ga as ga_mod
+    from ..planners import ga as ga_mod
 
     cfg = ga_config or ga_mod.GAConfig()
     res = ga_mod.plan_run(jax.random.PRNGKey(seed), layout, params, cfg, mode="single")
@@ -579,7 +579,7 @@ def _ga_beat_times(layout, params, ga_config, seed):
 def ga_available() -> bool:
     import importlib.util
 
-    return importlib.util.find_spec("deltasort_jax.ga") is not None
+    return importlib.util.find_spec("deltasort_jax.planners.ga") is not None
 
 
 def _bar(total, desc, progress):
@@ -635,7 +635,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         scene: scene file or preset name (default ``paper``).
         beats, ga_beats: override the sample sizes.
     """
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
 
     t0 = time.perf_counter()
     out = Path(out_dir)

@@ -17,7 +17,7 @@ def events_frame(result, policy: str, order: str) -> pd.DataFrame:
     """Build the event table of one run.
 
     Args:
-        result: a :class:`deltasort_jax.simulate.BeatResult` of one run (leading beat
+        result: a :class:`deltasort_jax.engine.simulate.BeatResult` of one run (leading beat
             axis K), as numpy or jax arrays.
         policy, order: names written into every row.
     Returns:

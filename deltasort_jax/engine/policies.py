@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .motion import bow_path_length
+from ..model.motion import bow_path_length
 
 
 class StepView(NamedTuple):

@@ -196,7 +196,7 @@ def modified_trapezoid_profile(t, path_mm, v_max_mm_s, a_max_mm_s2):
 # ---------------------------------------------------------------------------------
 def move_duration(d, params):
     """Duration of a bow move across horizontal distance ``d`` (mm), with ``params``'
-    h, R, v_max and a_max (a :class:`deltasort_jax.scene.Params`)."""
+    h, R, v_max and a_max (a :class:`deltasort_jax.model.scene.Params`)."""
     s = bow_path_length(d, params.h_mm, params.corner_radius_mm)
     return modified_trapezoid_duration(s, params.v_max_mm_s, params.a_max_mm_s2)
 

@@ -12,7 +12,7 @@ Guarantees of :func:`run_chunked` / :func:`run_sweep`:
   examples (the last one padded, so there is one compile). Layouts are drawn per
   chunk from their seeds, so memory stays O(chunk) for the simulation and O(n)
   scalars for the results, whatever the sample size.
-* **Sharded.** Each chunk goes through :func:`deltasort_jax.parallel.batch_apply`,
+* **Sharded.** Each chunk goes through :func:`deltasort_jax.runtime.parallel.batch_apply`,
   which shards its batch axis over a 1-D mesh of all JAX devices (CPU host devices
   here, GPUs elsewhere). Results do not depend on the device count (tested).
 * **Resumable, never losing finished work.** Every finished chunk is written to
@@ -55,8 +55,8 @@ import numpy as np
 
 # Modules whose source defines the numbers a sweep produces (part of the cache key).
 _SOURCE_MODULES = (
-    "deltasort_jax.scene", "deltasort_jax.motion", "deltasort_jax.policies",
-    "deltasort_jax.simulate", "deltasort_jax.layouts", "deltasort_jax.sweeps",
+    "deltasort_jax.model.scene", "deltasort_jax.model.motion", "deltasort_jax.engine.policies",
+    "deltasort_jax.engine.simulate", "deltasort_jax.model.layouts", "deltasort_jax.runtime.sweeps",
 )
 CACHE_FORMAT = 1
 _UMASK = os.umask(0)
@@ -305,7 +305,7 @@ def beats_for_seeds(seeds, scene, n_beats: int, stream: bool, dtype=np.float32) 
     """
     import jax
 
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
 
     seeds = np.asarray(seeds)
     keys = jax.vmap(jax.random.PRNGKey)(seeds.astype(np.int32))
@@ -326,7 +326,7 @@ def run_kernel(policy: str, mode: str) -> Callable:
     """
     import jax.numpy as jnp
 
-    from .simulate import simulate_run
+    from ..engine.simulate import simulate_run
 
     def fn(layout, speed, slots, lam, params):
         dt = params.belt_speed_mm_s.dtype
@@ -351,7 +351,7 @@ def run_kernel(policy: str, mode: str) -> Callable:
 class Design:
     """Rows of a simulation sweep: one (seed, belt speed, order, lambda) per example.
 
-    Arrays are (n,). ``order_idx`` indexes :data:`deltasort_jax.scene.ORDERS`.
+    Arrays are (n,). ``order_idx`` indexes :data:`deltasort_jax.model.scene.ORDERS`.
     """
 
     def __init__(self, seeds, speeds, order_idx, lams):
@@ -398,7 +398,7 @@ def simulate_design(
     """Simulate every row of ``design`` with one static policy; resumable and sharded.
 
     Args:
-        scene: :class:`deltasort_jax.scene.Scene` (everything but the batched fields).
+        scene: :class:`deltasort_jax.model.scene.Scene` (everything but the batched fields).
         policy: ``fs``, ``greedy_nc`` or ``greedy``.
         mode: ``single`` (K independent beats per row) or ``continuous`` (one stream).
         n_beats: K, beats per row's layout (``stream=True`` in continuous mode).
@@ -406,7 +406,7 @@ def simulate_design(
     Returns:
         The outputs of :func:`run_kernel`, each with a leading axis ``len(design)``.
     """
-    from .scene import ORDERS, check_belt_speed, make_params
+    from ..model.scene import ORDERS, check_belt_speed, make_params
 
     check_belt_speed(design.speeds, scene)
     params = make_params(scene, ORDERS[0], float(design.speeds[0]), dtype=dtype)

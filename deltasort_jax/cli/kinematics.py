@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from .cli_core import add_scene_args
-from .scene import ORDERS, check_order, load_scene
-from .trajectory import MODES
+from ..model.scene import ORDERS, check_order, load_scene
+from ..robot.trajectory import MODES
+from .core import add_scene_args
 
 REPORT_POLICIES = ("fs", "greedy_nc", "greedy")
 
@@ -62,7 +62,7 @@ def _summary_line(rep: dict) -> str:
 
 # ---------------------------------------------------------------------------------
 def cmd_trajectory(args) -> int:
-    from .trajectory import (
+    from ..robot.trajectory import (
         events_peaks,
         limit_report,
         moves_from_events,
@@ -105,7 +105,7 @@ def cmd_trajectory(args) -> int:
 
 # ---------------------------------------------------------------------------------
 def cmd_workspace(args) -> int:
-    from .kinematics import workspace_report
+    from ..robot.kinematics import workspace_report
 
     _x64(args)
     scene = load_scene(args.scene)
@@ -141,7 +141,7 @@ def _plot_workspace(scene, grid, cond_singular, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .kinematics import plane_status
+    from ..robot.kinematics import plane_status
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
     for ax, (label, z) in zip(axes, (("working plane", scene.work_z_mm),
@@ -166,8 +166,14 @@ def _plot_workspace(scene, grid, cond_singular, path) -> None:
 
 # ---------------------------------------------------------------------------------
 def cmd_joint_report(args) -> int:
-    from .policies import check_policy
-    from .trajectory import events_peaks, limit_report, moves_from_events, random_beats_peaks, read_events_csv
+    from ..engine.policies import check_policy
+    from ..robot.trajectory import (
+        events_peaks,
+        limit_report,
+        moves_from_events,
+        random_beats_peaks,
+        read_events_csv,
+    )
 
     _x64(args)
     scene = load_scene(args.scene)

@@ -23,7 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .scene import Scene, load_scene, make_params
+from ..model.scene import Scene, load_scene, make_params
 
 STRATEGIES = {"FS1": ("fs", "bottom_to_top"), "GRS1": ("greedy", "bottom_to_top"),
               "FS2": ("fs", "top_to_bottom"), "GRS2": ("greedy", "top_to_bottom")}
@@ -48,7 +48,7 @@ def _dtype():
 def _paper_table(name):
     import pandas as pd
 
-    return pd.read_csv(Path(__file__).with_name("data") / name)
+    return pd.read_csv((Path(__file__).resolve().parents[1] / "data") / name)
 
 
 # ---------------------------------------------------------------------------------
@@ -63,8 +63,8 @@ def table3_data(scene: Scene, beats: int, seed: int, speeds=TABLE3_SPEEDS):
     """
     import pandas as pd
 
-    from .bounds import fs_beats, single_beats, stack_params
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
+    from ..studies.bounds import fs_beats, single_beats, stack_params
 
     dtype = _dtype()
     lay = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, beats, dtype=dtype))
@@ -118,7 +118,12 @@ def fig8_bow(scene: Scene, path: Path, d_mm: float = 400.0):
     """A bow move across ``d_mm`` (Fig. 8) and its motion-law profiles (eqs. 17-20)."""
     import jax.numpy as jnp
 
-    from .motion import bow_path_length, bow_point, modified_trapezoid_duration, modified_trapezoid_profile
+    from ..model.motion import (
+        bow_path_length,
+        bow_point,
+        modified_trapezoid_duration,
+        modified_trapezoid_profile,
+    )
 
     plt = _plt()
     p = make_params(scene, dtype=_dtype())
@@ -159,8 +164,8 @@ def fig8_bow(scene: Scene, path: Path, d_mm: float = 400.0):
 
 def layout_sequences(scene: Scene, path: Path, seed: int, speed: float = 7.0, n_arrows: int = 12):
     """One beat's items, the box, and the pick sequences of FS and GRS (both orders)."""
-    from .bounds import fs_beats, single_beats, stack_params
-    from .layouts import random_beats
+    from ..model.layouts import random_beats
+    from ..studies.bounds import fs_beats, single_beats, stack_params
 
     plt = _plt()
     dtype = _dtype()
@@ -363,7 +368,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     bar.update(1)
 
     ga_path = out / "bounds_ga_history.csv"
-    from .bounds import ga_available
+    from ..studies.bounds import ga_available
 
     hist, refs = None, None
     if ga_path.exists():
@@ -375,8 +380,8 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
             refs = {(r.order, int(r.beat)): (float(r.bt_fs_s), float(r.bt_opt_exact_s)) for r in st.itertuples()}
         notes["ga_convergence"] = f"data from {ga_path.name}"
     elif ga_available() and not quick:
-        from .bounds import evaluate_bounds
-        from .layouts import random_beats
+        from ..model.layouts import random_beats
+        from ..studies.bounds import evaluate_bounds
 
         n_ga = ga_beats or 3
         lay = random_beats(jax.random.PRNGKey(seed), sc, n_ga, dtype=_dtype())
@@ -385,7 +390,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         notes["ga_convergence"] = f"computed: GA (100 x 300) on {n_ga} static beats"
     else:
         notes["ga_convergence"] = ("skipped: " + ("quick mode and no bounds_ga_history.csv" if ga_available()
-                                                  else "deltasort_jax.ga not available"))
+                                                  else "deltasort_jax.planners.ga not available"))
     if hist is not None:
         ga_convergence(hist, fig_dir / "ga_convergence.png", refs)
         files.append("ga_convergence.png")

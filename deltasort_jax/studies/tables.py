@@ -1,7 +1,7 @@
 """The paper's experiments with statistics: Tables 2-4 and the matching speed.
 
 Each ``run_*`` function validates its input (``ValueError`` before anything is
-compiled), runs its sweeps through :mod:`deltasort_jax.sweeps` (chunked, sharded,
+compiled), runs its sweeps through :mod:`deltasort_jax.runtime.sweeps` (chunked, sharded,
 resumable), writes tidy CSVs atomically into ``ctx.out_dir`` and returns a summary
 dict. Sampling conventions (so every number can be replayed with ``deltasort
 simulate``):
@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .policies import STRATEGIES
-from .scene import ORDERS, Scene, make_params
-from .sweeps import Design, atomic_write_csv, check_seed, is_writer, simulate_design
+from ..engine.policies import STRATEGIES
+from ..model.scene import ORDERS, Scene, make_params
+from ..runtime.sweeps import Design, atomic_write_csv, check_seed, is_writer, simulate_design
 
 TABLE2_STRATEGIES = ("FS1", "GES1", "GRS1", "FS2", "GES2", "GRS2")
 TABLE2_EXTRA = ("GRS1NC", "GRS2NC")  # not in the paper's Table 2; their BT feeds L_beat / BT
@@ -136,7 +136,7 @@ def baseline_of(strategy: str) -> str:
 
 
 def ga_available() -> bool:
-    return importlib.util.find_spec("deltasort_jax.ga") is not None
+    return importlib.util.find_spec("deltasort_jax.planners.ga") is not None
 
 
 # ---------------------------------------------------------------------------------
@@ -334,7 +334,7 @@ def continuous_runs(ctx: Context, policy: str, strategies, seeds, speeds, n_beat
 
     Returns:
         ``{strategy: {field: (n_speeds, B) or (B,)}}`` with the fields of
-        :func:`deltasort_jax.sweeps.run_kernel` (continuous).
+        :func:`deltasort_jax.runtime.sweeps.run_kernel` (continuous).
     """
     seeds = np.asarray(seeds, dtype=np.int64)
     speeds = np.asarray(speeds, dtype=np.float64)
@@ -365,8 +365,8 @@ def planning_time_per_beat(ctx: Context, strategy: str, seed: int, speed: float,
     The program is the sweep's (same function, chunk shape and devices); it is run
     once untimed (compilation, if needed), then ``repeats`` times; the best is kept.
     """
-    from .parallel import batch_apply, chunk_plan, get_devices
-    from .sweeps import beats_for_seeds, run_kernel
+    from ..runtime.parallel import batch_apply, chunk_plan, get_devices
+    from ..runtime.sweeps import beats_for_seeds, run_kernel
 
     width = chunk_plan(ctx.chunk_single, ctx.chunk_single, len(get_devices(ctx.devices)))
     scene = ctx.scene
@@ -397,13 +397,13 @@ _WARM: set = set()
 def ges_kernel(config):
     """Per-example GES function for ``batch_apply``: ``fn(key, items (N, 2), params)``.
 
-    Plans the beat with :func:`deltasort_jax.ga.plan_beat` and replays the plan with
+    Plans the beat with :func:`deltasort_jax.planners.ga.plan_beat` and replays the plan with
     the ``order`` policy (the engine's simulation gives the reported beat time).
     """
     import jax.numpy as jnp
 
-    from .ga import plan_beat, ranks_of
-    from .simulate import simulate_beat
+    from ..engine.simulate import simulate_beat
+    from ..planners.ga import plan_beat, ranks_of
 
     def fn(key, items_xy, params):
         perm, fitness, _ = plan_beat(key, items_xy, params, config, wait=False)  # single beats never wait
@@ -426,8 +426,8 @@ def ges_single_beats(ctx: Context, strategy: str, seed: int, n: int, config, spe
     """
     import jax
 
-    from .parallel import batch_apply, chunk_plan, get_devices
-    from .sweeps import beats_for_seeds, run_chunked
+    from ..runtime.parallel import batch_apply, chunk_plan, get_devices
+    from ..runtime.sweeps import beats_for_seeds, run_chunked
 
     scene = ctx.scene
     order = STRATEGIES[strategy][1]
@@ -455,7 +455,7 @@ def ges_single_beats(ctx: Context, strategy: str, seed: int, n: int, config, spe
     cfg = {"scene": scene.to_dict(), "order": order, "speed": speed, "seed": seed, "width": width,
            "ga": dataclasses.asdict(config), "dtype": np.dtype(ctx.dtype).name}
     return run_chunked(f"ges-{strategy}", n, width, compute, config=cfg, cache_dir=ctx.cache_dir,
-                       progress=ctx.progress, unit="beat", extra_modules=("deltasort_jax.ga",))
+                       progress=ctx.progress, unit="beat", extra_modules=("deltasort_jax.planners.ga",))
 
 
 def ges_planning_time(results: dict[str, dict]) -> dict[str, tuple[float, str]]:
@@ -500,11 +500,11 @@ def run_table2(ctx: Context, *, seed: int = 0, beats: int = 1000, protocol_beats
     ga_note = ""
     if ges:
         if not ga_available():
-            ga_note = "deltasort_jax.ga is not available: GES was not run"
+            ga_note = "deltasort_jax.planners.ga is not available: GES was not run"
         elif ges_beats == 0:
             ga_note = "GES not run (--ges-beats 0)"
         else:
-            from .ga import GAConfig
+            from ..planners.ga import GAConfig
 
             ga_config = ga_config or GAConfig()
     run_ges = bool(ges) and not ga_note

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .scene import Scene
+from ..model.scene import Scene
 
 PHI_RAD = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
 # A reachable configuration is reported as near-singular when its Jacobian condition
