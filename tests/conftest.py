@@ -8,7 +8,6 @@ code that does not pass a dtype still gets its own default.
 from __future__ import annotations
 
 import functools
-import math
 
 import jax
 import numpy as np
@@ -17,6 +16,7 @@ from hypothesis import HealthCheck, settings
 
 jax.config.update("jax_enable_x64", True)
 
+from deltasort_jax.baselines.physics import bow_length_scalar, move_time_scalar  # noqa: E402
 from deltasort_jax.engine.simulate import simulate_run  # noqa: E402
 from deltasort_jax.model.scene import Params  # noqa: E402  (after x64 is on)
 
@@ -36,16 +36,11 @@ settings.load_profile("deltasort")
 # ---------------------------------------------------------------------------------
 # invariants of a simulated run, shared by the engine and the reference tests
 # ---------------------------------------------------------------------------------
-_K_MT = 1.0 / math.pi + 0.5
-
-
 def _move_time(d, p):
-    """T(S(d)) in plain float64, from the closed forms of MODEL.md."""
-    h, r = float(p.h_mm), float(p.corner_radius_mm)
-    v_max, a_max = float(p.v_max_mm_s), float(p.a_max_mm_s2)
-    path = d + 2 * h - (4 - math.pi) * min(r, d / 2, h)
-    t_a = v_max / (_K_MT * a_max)
-    return path, (path / v_max + t_a if path >= v_max * t_a else 2 * math.sqrt(path / (_K_MT * a_max)))
+    """(S(d), T(S(d))) in plain float64, from the baselines' closed forms (independent
+    of the engine's)."""
+    path = bow_length_scalar(d, float(p.h_mm), float(p.corner_radius_mm))
+    return path, move_time_scalar(path, float(p.v_max_mm_s), float(p.a_max_mm_s2))
 
 
 def run_arrays(res):

@@ -77,6 +77,9 @@ def test_simulate__replays_a_layout_file_and_a_plan(tmp_path, capsys):
         (["simulate", "--beats", "0"], "beats"),
         (["simulate", "--lambda", "-2"], "lambda"),
         (["bench", "--batch", "0"], "batch"),
+        (["bench", "--policy", "order"], "policy"),
+        (["bench", "--policy", "ga", "--batch", "2", "--numpy-beats", "3"], "numpy_beats"),
+        (["bench", "--policy", "ga", "--pop-size", "1"], "pop_size"),
         (["simulate", "--policy", "order"], "plan"),
     ],
 )

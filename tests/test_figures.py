@@ -9,11 +9,12 @@ import pandas as pd
 import pytest
 
 from deltasort_jax.cli.main import main
-from deltasort_jax.report import figures
+from deltasort_jax.report import figures as render
+from deltasort_jax.studies import figures
 
 
 def _fake_inputs(out):
-    """Small experiment CSVs in the formats figures.run reads."""
+    """Small experiment CSVs in the formats figures.run and render.plot_all read."""
     rows = []
     for strat in ("GRS1", "GRS2"):
         for lam in (0.0, 100.0):
@@ -35,13 +36,22 @@ def test_figures_run__writes_every_figure_as_a_nonempty_png(tmp_path):
     expected = {"fig9_speed.png", "fig8_bow.png", "layout_sequences.png", "lambda_sensitivity.png",
                 "matching_speed.png", "ga_convergence.png"}
     assert set(s["files"]) == expected
+    assert not (tmp_path / "figures").exists()  # the study computes, the report draws
+    assert render.plot_all(tmp_path) == s["files"]
     for f in expected:
         data = (tmp_path / "figures" / f).read_bytes()
         assert len(data) > 5000 and data[:8] == b"\x89PNG\r\n\x1a\n"
     t3 = pd.read_csv(tmp_path / "figures_table3_data.csv")  # Fig. 9 data computed (no table3.csv)
     assert set(t3["strategy"]) == {"FS1", "GRS1", "FS2", "GRS2"} and len(t3) == 24
     assert s["bow"]["peak_v_mm_s"] <= 5000.0 + 1e-6
-    assert "fig9_speed.png" in figures.report_md(tmp_path)
+    bow = pd.read_csv(tmp_path / "figures_bow.csv")  # Fig. 8's profiles, as drawn
+    assert bow["v_mm_s"].max() == s["bow"]["peak_v_mm_s"] and bow["t_s"].iloc[-1] == s["bow"]["duration_s"]
+    steps = pd.read_csv(tmp_path / "figures_layout.csv")  # the layout beat's picks per strategy
+    assert list(steps["strategy"].unique()) == ["FS1", "GRS1", "FS2", "GRS2"]
+    assert steps.groupby("strategy", sort=False)["beat_time_s"].first().to_dict() == s["layout_beat_time_s"]
+    assert len(steps) == 4 * len(pd.read_csv(tmp_path / "figures_layout_items.csv"))  # a slot per item
+    assert set(s["paper_fig9_slope_s_per_mm_s"]) == {"FS1", "GRS1", "FS2", "GRS2"}
+    assert "fig9_speed.png" in render.report_md(tmp_path)
 
 
 def test_figures_run__reads_table3_and_skips_missing_inputs_with_a_note(tmp_path):
@@ -52,6 +62,16 @@ def test_figures_run__reads_table3_and_skips_missing_inputs_with_a_note(tmp_path
     assert s["notes"]["fig9"] == "data from table3.csv"
     assert "skipped" in s["notes"]["lambda_sensitivity"] and "skipped" in s["notes"]["matching_speed"]
     assert "lambda_sensitivity.png" not in s["files"]
+    assert s["data"]["fig9_speed.png"] == ["table3.csv"] and not (tmp_path / "figures_table3_data.csv").exists()
+    assert render.plot_all(tmp_path) == s["files"]
+    assert not (tmp_path / "figures" / "lambda_sensitivity.png").exists()
+    md = render.report_md(tmp_path)
+    assert "lambda_sensitivity: skipped" in md and "ga_convergence: skipped" in md
+
+
+def test_plot_all__draws_nothing_without_the_study(tmp_path):
+    assert render.plot_all(tmp_path) == [] and not (tmp_path / "figures").exists()
+    assert "not found" in render.report_md(tmp_path)
 
 
 def test_cli_analysis__commands_run_end_to_end(tmp_path, capsys):

@@ -1,11 +1,15 @@
-"""Tests of the GA planner (deltasort_jax.planners.ga) and its NumPy baseline (ga_reference).
+"""Tests of the GA planner (deltasort_jax.planners.ga), the planner interface
+(deltasort_jax.planners) and the GA's NumPy baseline (ga_reference).
 
 Small populations and few generations keep the compiled programs few and fast: one
 single-mode program (chunks of 8 beats, whatever the number of beats), one
-continuous-mode program, and the small operator kernels.
+continuous-mode program, and the small operator kernels; the test that sweeping the
+GA's traced numbers does not recompile reuses them.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +22,23 @@ from deltasort_jax.baselines import ga_reference as ref
 from deltasort_jax.engine.simulate import simulate_run_jit
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import Scene, make_params
-from deltasort_jax.planners import ga
+from deltasort_jax.planners import (
+    PLANNERS,
+    Plan,
+    Planner,
+    PlanResult,
+    configure,
+    ga,
+    get_planner,
+    plan_and_replay,
+    plan_run,
+    register_planner,
+    resolve_params,
+    single_beat_kernel,
+)
+from deltasort_jax.runtime.parallel import batch_apply
+from deltasort_jax.runtime.sweeps import source_hash
+from deltasort_jax.studies.bench import bench_ga
 
 SCENE = Scene()
 SMALL = ga.GAConfig(pop_size=16, generations=8, seed_heuristics=True, beat_batch=8, unroll=1)
@@ -54,8 +74,9 @@ def test_population_fitness__equals_plan_fitness_per_plan():
     rng = np.random.default_rng(2)
     pop = np.stack([rng.permutation(items.shape[0]) for _ in range(10)]).astype(np.int32)
     cfg = ga.GAConfig(pop_size=10, generations=1)
-    got = jax.jit(lambda pp: ga.population_fitness(pp, items, params, cfg, wait=False))(pop)
-    want = jax.jit(jax.vmap(lambda pr: ga.plan_fitness(pr, items, params, cfg, wait=False)))(pop)
+    got = jax.jit(lambda pp: ga.population_fitness(pp, items, params, cfg.sizes, cfg.params, wait=False))(pop)
+    want = jax.jit(jax.vmap(lambda pr: ga.plan_fitness(pr, items, params, cfg.sizes, cfg.params,
+                                                       wait=False)))(pop)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12)
 
 
@@ -63,7 +84,7 @@ def test_population_fitness__equals_plan_fitness_per_plan():
 def planned():
     """The small GA on K single beats at 7 mm/s (float64)."""
     params, layout = _params(), _layout()
-    return params, layout, ga.plan_run(jax.random.PRNGKey(1), layout, params, SMALL)
+    return params, layout, plan_run("ga", jax.random.PRNGKey(1), layout, params, SMALL)
 
 
 # ---------------------------------------------------------------------------------
@@ -137,11 +158,11 @@ def test_ask_tell__children_are_permutations_and_elites_survive(crossover):
 
     @jax.jit
     def step(key, state):
-        pop = ga.ask(key, state, cfg)
-        return pop, ga.tell(pop, fitness(pop), state, cfg)
+        pop = ga.ask(key, state, cfg.sizes, cfg.params)
+        return pop, ga.tell(pop, fitness(pop), state)
 
-    state = ga.init(jax.random.PRNGKey(0), n, cfg, dtype=jnp.float64)
-    state = ga.tell(state.population, fitness(state.population), state, cfg)
+    state = ga.init(jax.random.PRNGKey(0), n, cfg.sizes, dtype=jnp.float64)
+    state = ga.tell(state.population, fitness(state.population), state)
     assert np.all(np.diff(np.asarray(state.fitness)) >= 0)  # tell sorts
     best = []
     for g in range(4):
@@ -157,8 +178,8 @@ def test_ask_tell__children_are_permutations_and_elites_survive(crossover):
 
 def test_tell__nan_fitness_counts_as_worst():
     cfg = ga.GAConfig(pop_size=4, elite=1, tournament_size=2)
-    state = ga.init(jax.random.PRNGKey(0), 5, cfg, dtype=jnp.float64)
-    state = ga.tell(state.population, jnp.array([jnp.nan, 3.0, 1.0, 2.0]), state, cfg)
+    state = ga.init(jax.random.PRNGKey(0), 5, cfg.sizes, dtype=jnp.float64)
+    state = ga.tell(state.population, jnp.array([jnp.nan, 3.0, 1.0, 2.0]), state)
     np.testing.assert_array_equal(state.fitness, [1.0, 2.0, 3.0, np.inf])
     assert float(state.best_fitness) == 1.0
 
@@ -186,13 +207,13 @@ def test_gaconfig__is_hashable_and_defaults_are_the_papers():
 def test_plan_run__rejects_bad_mode_layout_and_config():
     params, layout = _params(), _layout(2)
     with pytest.raises(ValueError, match="mode"):
-        ga.plan_run(jax.random.PRNGKey(0), layout, params, SMALL, mode="batch")
+        plan_run("ga", jax.random.PRNGKey(0), layout, params, SMALL, mode="batch")
     with pytest.raises(ValueError, match="items per beat"):
-        ga.plan_run(jax.random.PRNGKey(0), layout[:, :10], params, SMALL)
+        plan_run("ga", jax.random.PRNGKey(0), layout[:, :10], params, SMALL)
     with pytest.raises(ValueError, match="layout_xy"):
-        ga.plan_run(jax.random.PRNGKey(0), layout[0], params, SMALL)
+        plan_run("ga", jax.random.PRNGKey(0), layout[0], params, SMALL)
     with pytest.raises(ValueError, match="config"):
-        ga.plan_run(jax.random.PRNGKey(0), layout, params, {"pop_size": 10})
+        plan_run("ga", jax.random.PRNGKey(0), layout, params, {"pop_size": 10})
 
 
 # ---------------------------------------------------------------------------------
@@ -201,10 +222,11 @@ def test_plan_run__rejects_bad_mode_layout_and_config():
 def test_plan_run__plans_are_permutations_and_priority_their_ranks(planned):
     _, _, res = planned
     n = SCENE.items_per_beat
-    assert res.perm.shape == (K, n) and res.history.shape == (K, SMALL.generations)
-    assert _is_perm(res.perm, n)
+    perm = res.aux["perm"]
+    assert perm.shape == (K, n) and res.aux["history"].shape == (K, SMALL.generations)
+    assert _is_perm(perm, n)
     for k in range(K):
-        np.testing.assert_array_equal(res.priority[k][res.perm[k]], np.arange(n))
+        np.testing.assert_array_equal(res.priority[k][perm[k]], np.arange(n))
 
 
 def test_plan_run__replay_gives_the_reported_beat_time(planned):
@@ -218,8 +240,8 @@ def test_plan_run__replay_gives_the_reported_beat_time(planned):
 
 def test_plan_run__history_is_best_so_far_and_monotone(planned):
     _, _, res = planned
-    assert np.all(np.diff(res.history, axis=1) <= 0)
-    np.testing.assert_array_equal(res.history[:, -1], res.fitness)
+    assert np.all(np.diff(res.aux["history"], axis=1) <= 0)
+    np.testing.assert_array_equal(res.aux["history"][:, -1], res.fitness)
 
 
 def test_plan_run__seeded_ga_is_never_worse_than_its_seeds(planned):
@@ -243,25 +265,25 @@ def test_heuristic_seeds__replay_fs_and_greedy_exactly():
 
 def test_plan_run__same_key_same_plans_other_key_other_plans(planned):
     params, layout, res = planned
-    cache = ga._single_beat_fn(SMALL)
-    again = ga.plan_run(jax.random.PRNGKey(1), layout, params, SMALL)
-    for a, b in zip(res, again, strict=True):
+    cache = single_beat_kernel("ga", SMALL)
+    again = plan_run("ga", jax.random.PRNGKey(1), layout, params, SMALL)
+    for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(again), strict=True):
         np.testing.assert_array_equal(a, b)
-    other = ga.plan_run(jax.random.PRNGKey(2), layout, params, SMALL)
-    assert not np.array_equal(other.perm, res.perm)
+    other = plan_run("ga", jax.random.PRNGKey(2), layout, params, SMALL)
+    assert not np.array_equal(other.aux["perm"], res.aux["perm"])
     # a beat's plan does not depend on the other beats of the batch (chunking, padding)
     more = np.concatenate([layout, _layout(3, seed=9)])
-    longer = ga.plan_run(jax.random.PRNGKey(1), more, params, SMALL)
-    np.testing.assert_array_equal(longer.perm[:K], res.perm)
-    assert longer.perm.shape == (K + 3, SCENE.items_per_beat)
-    assert ga._single_beat_fn(SMALL) is cache
+    longer = plan_run("ga", jax.random.PRNGKey(1), more, params, SMALL)
+    np.testing.assert_array_equal(longer.aux["perm"][:K], res.aux["perm"])
+    assert longer.aux["perm"].shape == (K + 3, SCENE.items_per_beat)
+    assert single_beat_kernel("ga", SMALL) is cache
 
 
 def test_plan_run__lost_items_are_penalised_not_accepted():
     # at 60 mm/s a random plan loses items; the fitness counts every miss
     params, layout = _params(speed=60.0), _layout()
     cfg = SMALL
-    res = ga.plan_run(jax.random.PRNGKey(3), layout, params, cfg)
+    res = plan_run("ga", jax.random.PRNGKey(3), layout, params, cfg)
     replay = _sim(layout, params, "order", res.priority)
     np.testing.assert_array_equal(replay.misses, res.misses)
     np.testing.assert_allclose(res.fitness, np.asarray(replay.beat_time_s) + cfg.miss_penalty_s * res.misses,
@@ -281,7 +303,7 @@ def test_no_planner_beats_the_assignment_bound_on_a_static_belt():
     for policy in ("fs", "greedy_nc", "greedy"):
         bt = _sim(layout, params, policy).beat_time_s
         assert np.all(bt >= bound - 1e-9), policy
-    res = ga.plan_run(jax.random.PRNGKey(4), layout[:16], params, SMALL)
+    res = plan_run("ga", jax.random.PRNGKey(4), layout[:16], params, SMALL)
     assert np.all(res.beat_time_s >= bound[:16] - 1e-9)
     assert np.all(res.misses == 0)
     # and the bound is attained: the optimal assignment replayed as a plan
@@ -307,17 +329,17 @@ def test_plan_run__continuous_mode_plans_each_beat_at_its_start_and_replays():
     params = _params()
     layout = _layout(3, seed=7, stream=True)
     cfg = SMALL
-    res = ga.plan_run(jax.random.PRNGKey(5), layout, params, cfg, mode="continuous")
-    assert _is_perm(res.perm, SCENE.items_per_beat)
+    res = plan_run("ga", jax.random.PRNGKey(5), layout, params, cfg, mode="continuous")
+    assert _is_perm(res.aux["perm"], SCENE.items_per_beat)
     replay = simulate_run_jit(layout, params, res.priority, policy="order", mode="continuous")
     np.testing.assert_allclose(replay.beat_time_s, res.beat_time_s, atol=1e-9)
     np.testing.assert_allclose(res.fitness, res.beat_time_s + cfg.miss_penalty_s * res.misses, atol=1e-9)
     # in a stream a beat's time depends on when and where it starts, so the GA's own
     # fitness equals the continuous replay only if it planned from the previous beat's end
-    assert np.all(res.history[:, -1] == res.fitness)
+    assert np.all(res.aux["history"][:, -1] == res.fitness)
     # beat 0 starts at t = 0 from the start point, like a single beat: the same plan
-    single = ga.plan_run(jax.random.PRNGKey(5), np.repeat(layout[:1], K, axis=0), params, cfg)
-    np.testing.assert_array_equal(single.perm[0], res.perm[0])
+    single = plan_run("ga", jax.random.PRNGKey(5), np.repeat(layout[:1], K, axis=0), params, cfg)
+    np.testing.assert_array_equal(single.aux["perm"][0], res.aux["perm"][0])
     assert single.fitness[0] == pytest.approx(res.fitness[0], abs=1e-9)
 
 
@@ -371,7 +393,7 @@ def test_reference_ga__plans_replay_and_vectorized_form_is_identical():
 
 def test_bench_ga__reports_the_contract_keys():
     # float64 and the shared small config: the single-mode program is already compiled
-    out = ga.bench_ga(SCENE, K, SMALL, numpy_beats=1, numpy_vectorized=False, dtype=np.float64)
+    out = bench_ga(SCENE, K, SMALL, numpy_beats=1, numpy_vectorized=False, dtype=np.float64)
     for key in ("policy", "batch", "devices", "pop_size", "generations", "compile_s", "beats_per_s",
                 "seconds_per_beat", "single_beat_latency_s", "numpy_beats_per_s", "numpy_seconds_per_beat",
                 "ratio", "mean_beat_time_s", "numpy_mean_beat_time_s", "fs_mean_beat_time_s"):
@@ -379,3 +401,138 @@ def test_bench_ga__reports_the_contract_keys():
     assert out["policy"] == "ga" and out["batch"] == K and out["pop_size"] == SMALL.pop_size
     assert out["ratio"] == pytest.approx(out["beats_per_s"] / out["numpy_beats_per_s"])
     assert out["seconds_per_beat"] == pytest.approx(1.0 / out["beats_per_s"])
+
+
+# ---------------------------------------------------------------------------------
+# static sizes vs traced numbers
+# ---------------------------------------------------------------------------------
+def test_gaconfig__splits_into_static_sizes_and_traced_params():
+    cfg = ga.GAConfig(pop_size=20, crossover_rate=0.5, swap_rate=0.1, inversion_rate=0.2, miss_penalty_s=7.0)
+    assert cfg.params == ga.GAParams(0.5, 0.1, 0.2, 7.0)
+    assert cfg.sizes == ga.GASizes(pop_size=20)
+    assert not hasattr(cfg.sizes, "swap_rate")  # the programs cannot read a rate from their key
+    assert ga.GAConfig(swap_rate=0.9, miss_penalty_s=1.0).sizes == ga.GAConfig().sizes
+    assert ga.GAConfig().params == ga.DEFAULT_PARAMS
+    assert cfg.evaluations_per_beat == cfg.sizes.evaluations_per_beat == 20 + 300 * 18
+
+
+@pytest.mark.parametrize("field, value", [
+    ("crossover_rate", 1.5), ("swap_rate", -0.1), ("inversion_rate", True), ("miss_penalty_s", float("nan")),
+    ("miss_penalty_s", -1.0),
+])
+def test_gaparams__bad_number_raises_value_error_naming_it(field, value):
+    bad = ga.DEFAULT_PARAMS._replace(**{field: value})
+    with pytest.raises(ValueError, match=field):
+        ga.check_params(bad)
+    with pytest.raises(ValueError, match=field):  # before anything compiles
+        plan_run("ga", jax.random.PRNGKey(0), _layout(1), _params(), SMALL, planner_params=bad)
+
+
+def test_sweeping_rates_and_miss_penalty_does_not_recompile(monkeypatch):
+    # count the traces of the GA's fitness: any (re)trace of a GA program calls it
+    traces = []
+    real = ga.planner.population_fitness
+
+    def counted(*args, **kwargs):
+        traces.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ga.planner, "population_fitness", counted)
+    params, layout = _params(60.0), _layout()  # at 60 mm/s plans lose items: the penalty matters
+    stream = _layout(3, seed=7, stream=True)
+    jax.eval_shape(lambda: ga.plan_beat(jax.random.PRNGKey(0), layout[0], params, SMALL.sizes, SMALL.params))
+    assert traces  # the counter sees traces (eval_shape traces without compiling)
+    key = jax.random.PRNGKey(8)
+    sweep = [ga.GAParams(0.9, 0.3, 0.3, 100.0), ga.GAParams(0.0, 0.0, 0.0, 100.0),
+             ga.GAParams(1.0, 1.0, 1.0, 3.0), ga.GAParams(0.5, 0.7, 0.1, 0.0)]
+    # the first calls compile the single and continuous programs of SMALL (if not yet)
+    first = plan_run("ga", key, layout, params, SMALL, planner_params=sweep[0])
+    plan_run("ga", key, stream, params, SMALL, "continuous", planner_params=sweep[0])
+    n_traced = len(traces)
+    results = [plan_run("ga", key, layout, params, SMALL, planner_params=p) for p in sweep[1:]]
+    results += [plan_run("ga", key, stream, params, SMALL, "continuous", planner_params=p) for p in sweep[1:]]
+    # a config that differs only in its numbers shares the programs too
+    results.append(plan_run("ga", key, layout, params, dataclasses.replace(SMALL, swap_rate=0.8,
+                                                                            miss_penalty_s=5.0)))
+    assert len(traces) == n_traced
+    # ... and the numbers are live: other rates, other plans; the penalty is the one given
+    assert not np.array_equal(results[0].aux["perm"], first.aux["perm"])
+    for res, p in zip(results[:3], sweep[1:], strict=True):
+        np.testing.assert_allclose(res.fitness, res.beat_time_s + p.miss_penalty_s * res.misses, atol=1e-9)
+    assert np.any(first.misses > 0)
+
+
+def test_ga_params_default_to_the_configs_and_match_explicit_ones():
+    params, layout = _params(), _layout()
+    res = plan_run("ga", jax.random.PRNGKey(1), layout, params, SMALL, planner_params=SMALL.params)
+    again = plan_run("ga", jax.random.PRNGKey(1), layout, params, SMALL)
+    for a, b in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(again), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+# ---------------------------------------------------------------------------------
+# the planner interface
+# ---------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class _FixedConfig:
+    beat_batch: int = 8
+    unroll: int = 1
+
+
+def _index_order(key, items_xy, params, static, planner_params, *, t0, robot_xy, wait):
+    """A planner that picks in index order (= x order at the beat's start: FS)."""
+    n = items_xy.shape[0]
+    return Plan(jnp.arange(n, dtype=jnp.int32), jnp.zeros((), params.belt_speed_mm_s.dtype), {})
+
+
+INDEX_ORDER = Planner("index_order", _index_order, _FixedConfig, _FixedConfig(), "picks in index order")
+
+
+def test_registry__ga_is_registered_and_lookups_fail_clearly():
+    assert get_planner("ga") is PLANNERS["ga"] and get_planner(PLANNERS["ga"]) is PLANNERS["ga"]
+    assert PLANNERS["ga"].config_type is ga.GAConfig and PLANNERS["ga"].default_config == ga.GAConfig()
+    assert get_planner(INDEX_ORDER) is INDEX_ORDER  # an unregistered planner works by object
+    with pytest.raises(ValueError, match="planner must be one of"):
+        get_planner("nope")
+    with pytest.raises(ValueError, match="already taken"):
+        register_planner(PLANNERS["ga"])
+    with pytest.raises(ValueError, match="already a registered policy"):
+        register_planner(dataclasses.replace(INDEX_ORDER, name="greedy"))
+    with pytest.raises(ValueError, match="name"):
+        register_planner(dataclasses.replace(INDEX_ORDER, name="Bad Name"))
+    with pytest.raises(ValueError, match="beat_batch"):
+        register_planner(Planner("no_sizes", _index_order, dict, {}, ""))
+    assert configure("ga", pop_size=20, generations=None) == ga.GAConfig(pop_size=20)
+    assert len(source_hash(PLANNERS["ga"].modules)) == 64  # its modules exist (sweep cache keys)
+
+
+def test_plan_run__a_custom_planner_is_replayed_by_the_engine():
+    params = _params()
+    layout = _layout(K, seed=6)
+    res = plan_run(INDEX_ORDER, jax.random.PRNGKey(0), layout, params)
+    assert isinstance(res, PlanResult) and res.priority.shape == (K, SCENE.items_per_beat)
+    fs = _sim(layout, params, "fs")
+    np.testing.assert_allclose(res.beat_time_s, fs.beat_time_s, atol=1e-9)
+    np.testing.assert_array_equal(res.misses, fs.misses)
+    np.testing.assert_allclose(res.strokes_mm, fs.strokes_mm, atol=1e-6)
+    stream = _layout(3, seed=7, stream=True)
+    cont = plan_run(INDEX_ORDER, jax.random.PRNGKey(0), stream, params, mode="continuous")
+    want = simulate_run_jit(stream, params, cont.priority, policy="order", mode="continuous")
+    np.testing.assert_allclose(cont.beat_time_s, want.beat_time_s, atol=1e-9)
+    wrong = dataclasses.replace(INDEX_ORDER, plan_beat=lambda *a, **k: Plan(jnp.zeros(3, jnp.int32), 0.0, {}))
+    with pytest.raises(ValueError, match="index_order.*priority"):
+        plan_run(wrong, jax.random.PRNGKey(0), layout, params)
+
+
+def test_single_beat_kernel__is_plan_run_per_example(planned):
+    # the per-beat function the sweeps batch themselves (batch_apply, shared params + GA numbers)
+    params, layout, res = planned
+    keys = np.asarray(jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(1), i))(np.arange(K)))
+    out = batch_apply(single_beat_kernel("ga", SMALL), (keys, layout),
+                      (params, resolve_params("ga", SMALL, np.float64)), chunk_size=SMALL.beat_batch)
+    for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(res), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # plan_and_replay is that per-beat function with the planner's static part and numbers
+    one = jax.eval_shape(lambda: plan_and_replay("ga", keys[0], layout[0], params, SMALL.sizes, SMALL.params,
+                                                 wait=False))[0]
+    assert one.priority.shape == (SCENE.items_per_beat,) and one.misses.dtype == jnp.int32

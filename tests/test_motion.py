@@ -3,20 +3,29 @@ bow paths (eqs. 2-3), and interception of a moving item (eq. 9)."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 
+from deltasort_jax.baselines import physics
 from deltasort_jax.model.motion import (
+    INTERCEPT_NEWTON_STEPS,
     MT_K,
+    accel_phase_time,
     bow_path_length,
+    bow_path_length_slope,
     bow_point,
+    bow_segments,
+    contraction_slope,
+    cross_time,
+    entry_time,
     intercept_time,
     modified_trapezoid_duration,
+    modified_trapezoid_duration_slope,
     modified_trapezoid_profile,
     move_duration,
     reachable,
@@ -48,10 +57,9 @@ def _numerical_move(path_mm, v_max=V_MAX, a_max=A_MAX, n=400_001):
     """Acceleration of a whole move built from eq. 17 alone: its first half (to v_max,
     or to the peak speed of a short move), a cruise, its second half; then integrated
     twice with the trapezoid rule."""
-    k = 1.0 / np.pi + 0.5
-    t_a = v_max / (k * a_max)
+    t_a = v_max / (MT_K * a_max)
     if path_mm < v_max * t_a:  # short move: v_max not reached, same peak acceleration
-        t_a = np.sqrt(path_mm / (k * a_max))
+        t_a = np.sqrt(path_mm / (MT_K * a_max))
         cruise = 0.0
     else:
         cruise = (path_mm - v_max * t_a) / v_max
@@ -183,19 +191,17 @@ def test_bow_point__arc_length_and_endpoints_match_S(start, end, r):
 # ---------------------------------------------------------------------------------
 # interception (eq. 9) and reachability
 # ---------------------------------------------------------------------------------
-def _move_time64(d, h, r, v_max, a_max):
-    k = 1.0 / math.pi + 0.5
-    path = d + 2 * h - (4 - math.pi) * min(r, d / 2, h)
-    t_a = v_max / (k * a_max)
-    return path / v_max + t_a if path >= v_max * t_a else 2 * math.sqrt(path / (k * a_max))
+def _law(scene):
+    """The baselines' independent closed forms (deltasort_jax.baselines.physics) for a scene."""
+    return physics.MoveLaw(scene.h_mm, scene.corner_radius_mm, scene.v_max_mm_s, scene.a_max_mm_s2)
+
+
+def _move_time64(d, scene):
+    return physics.move_duration_scalar(d, _law(scene))
 
 
 def _brentq_tau(p_xy, a_xy, v, scene):
-    def f(tau):
-        d = math.hypot(a_xy[0] - v * tau - p_xy[0], a_xy[1] - p_xy[1])
-        return tau - _move_time64(d, scene.h_mm, scene.corner_radius_mm, scene.v_max_mm_s, scene.a_max_mm_s2)
-
-    return brentq(f, 0.0, 10.0, xtol=1e-13, rtol=4 * np.finfo(float).eps)
+    return physics.intercept_time_exact(*p_xy, *a_xy, v, _law(scene), xtol_s=1e-13)
 
 
 def _random_points(rng, n):
@@ -237,8 +243,7 @@ def test_reachable__agrees_with_solving_the_intercept_near_x_min(speed):
     x = rng.uniform(-399.0, 400.0, n)
     # half of the items sit just around the last point where they can still be met
     d_star = np.hypot(scene.x_min_mm - p[:, 0], y - p[:, 1])
-    t_star = np.array([_move_time64(d, scene.h_mm, scene.corner_radius_mm, scene.v_max_mm_s,
-                                    scene.a_max_mm_s2) for d in d_star])
+    t_star = np.array([_move_time64(d, scene) for d in d_star])
     rel = rng.choice([-1e-2, -1e-5, 1e-5, 1e-2, 0.5], n // 2)
     x[: n // 2] = scene.x_min_mm + np.maximum(v * t_star[: n // 2] * (1 + rel), 1e-3)
     got = np.asarray(jax.vmap(lambda q, xi, yi: reachable(q, xi, yi, params))(p, x, y))
@@ -291,3 +296,81 @@ def test_meet_deadline__reachable_exactly_while_the_decision_is_before_it(speed)
     assert 0 < got.sum() < n
     past = np.asarray(meet_deadline(robot[:3].T, np.full(3, scene.x_min_mm), y[:3], params))
     assert np.all(past == -np.inf)  # at x_min an item can never be met
+
+
+# ---------------------------------------------------------------------------------
+# one physics: the pieces other modules take from motion, and the baselines' copy
+# ---------------------------------------------------------------------------------
+@pytest.mark.parametrize(("d", "r"), [(300.0, 50.0), (60.0, 50.0), (0.0, 50.0), (400.0, 0.0), (500.0, 150.0)])
+def test_bow_segments__are_the_corners_of_the_bow(d, r):
+    h, z0 = 150.0, -850.0
+    b1, b2, b3, b4 = (float(b) for b in bow_segments(jnp.float64(d), h, r))
+    r_eff = min(r, d / 2, h)
+    assert b1 == pytest.approx(h - r_eff) and b4 - b3 == pytest.approx(0.5 * math.pi * r_eff)
+    assert b4 + (h - r_eff) == pytest.approx(float(bow_path_length(jnp.float64(d), h, r)), rel=1e-14)
+    pts = np.asarray(bow_point(jnp.asarray([b1, b2, b3, b4]), jnp.zeros(2), jnp.asarray([d, 0.0]), z0, h, r))
+    # end of the climb, top of the first arc, end of the run, bottom of the second arc
+    np.testing.assert_allclose(pts[:, 0], [0.0, r_eff, d - r_eff, d], atol=1e-9)
+    np.testing.assert_allclose(pts[:, 2], z0 + np.array([h - r_eff, h, h, h - r_eff]), atol=1e-9)
+
+
+def test_contraction_slope__same_number_from_floats_numpy_and_traced_arrays():
+    scene = Scene()
+    args = (scene.v_max_mm_s, scene.a_max_mm_s2, scene.h_mm)
+    want = max(1.0 / args[0], 1.0 / math.sqrt(MT_K * args[1] * 2.0 * args[2]))
+    assert contraction_slope(*args) == want
+    assert scene.max_belt_speed_mm_s == 0.5 / want
+    assert float(jax.jit(contraction_slope)(*(jnp.float64(a) for a in args))) == want
+    assert float(contraction_slope(*(np.float64(a) for a in args))) == want
+    # the cruise branch bounds it when a_max is large
+    assert contraction_slope(5000.0, 1e7, 150.0) == 1.0 / 5000.0
+    assert accel_phase_time(*args[:2]) == scene.accel_time_s
+
+
+def test_entry_and_cross_times__of_items_on_a_moving_and_a_static_belt():
+    scene = Scene()
+    x0 = jnp.asarray([-399.0, 0.0, 400.0, 450.0])
+    p = make_params(scene, belt_speed_mm_s=10.0, dtype=np.float64)
+    np.testing.assert_allclose(np.asarray(entry_time(x0, p)), [0.0, 0.0, 0.0, 5.0], rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(cross_time(x0, p)), [0.1, 40.0, 80.0, 85.0], rtol=1e-15)
+    p0 = make_params(scene, belt_speed_mm_s=0.0, dtype=np.float64)
+    np.testing.assert_array_equal(np.asarray(entry_time(x0, p0)), [0.0, 0.0, 0.0, np.inf])
+    np.testing.assert_array_equal(np.asarray(cross_time(x0, p0)), np.full(4, np.inf))
+    # the baselines' copies give the same numbers
+    for v, par in ((10.0, p), (0.0, p0)):
+        np.testing.assert_array_equal(physics.entry_time(np.asarray(x0), v, scene.x_max_mm),
+                                      np.asarray(entry_time(x0, par)))
+        np.testing.assert_array_equal(physics.cross_time(np.asarray(x0), v, scene.x_min_mm),
+                                      np.asarray(cross_time(x0, par)))
+
+
+@pytest.mark.parametrize("radius", [0.0, 50.0, 100.0, 150.0])
+def test_baseline_physics__equals_the_engine_physics_in_float64(radius):
+    """The baselines re-implement the closed forms (they must not import the engine):
+    in float64 both copies give the same numbers up to a rounding of the last bit (XLA
+    and NumPy may round a division differently), the same reachability, and eq. 9's
+    Newton solutions agree to 1e-12 s."""
+    scene = Scene().replace(corner_radius_mm=radius)
+    law = _law(scene)
+    h, v_max, a_max = scene.h_mm, scene.v_max_mm_s, scene.a_max_mm_s2
+    rng = np.random.default_rng(17)
+    d = np.r_[0.0, 2 * radius, rng.uniform(0.0, 1100.0, 3000), rng.uniform(0.0, 2 * radius + 1.0, 500)]
+    s = np.asarray(bow_path_length(jnp.asarray(d), h, radius))
+    same = functools.partial(np.testing.assert_allclose, rtol=1e-15, atol=0.0)
+    same(s, physics.bow_length(d, h, radius))
+    np.testing.assert_array_equal(np.asarray(bow_path_length_slope(jnp.asarray(d), h, radius)),
+                                  physics.bow_length_slope(d, h, radius))
+    same(np.asarray(modified_trapezoid_duration(jnp.asarray(s), v_max, a_max)), physics.move_time(s, v_max, a_max))
+    same(np.asarray(modified_trapezoid_duration_slope(jnp.asarray(s), v_max, a_max)),
+         physics.move_time_slope(s, v_max, a_max))
+    assert physics.K_MT == MT_K and physics.NEWTON_STEPS == INTERCEPT_NEWTON_STEPS
+    assert physics.contraction_slope(v_max, a_max, h) == contraction_slope(v_max, a_max, h)
+    v = 0.9 * scene.max_belt_speed_mm_s
+    params = make_params(scene, belt_speed_mm_s=v, dtype=np.float64)
+    p, a = _random_points(rng, 1000)
+    engine = np.asarray(jax.vmap(lambda q, b: intercept_time(q, b, params))(p, a))
+    base = physics.intercept_time(p[:, 0], p[:, 1], a[:, 0], a[:, 1], v, law)
+    np.testing.assert_allclose(engine, base, rtol=0.0, atol=1e-12)
+    x, y = rng.uniform(-400.0, -300.0, 1000), rng.uniform(-375.0, -75.0, 1000)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(lambda q, xi, yi: reachable(q, xi, yi, params))(p, x, y)),
+                                  physics.reachable(p[:, 0], p[:, 1], x, y, v, scene.x_min_mm, law))

@@ -1,4 +1,5 @@
-"""batch_apply: chunked, padded, sharded evaluation equals a plain vmap."""
+"""batch_apply: chunked, padded, sharded evaluation equals a plain vmap; its ladder of
+chunk widths shares compiled programs between batch sizes."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 from deltasort_jax.engine.simulate import simulate_beat
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import Scene, make_params
-from deltasort_jax.runtime.parallel import batch_apply, chunk_plan
+from deltasort_jax.runtime.parallel import batch_apply, chunk_ladder, chunk_plan, programs_compiled
 
 
 def _beat_time(items_xy, params):
@@ -43,3 +44,40 @@ def test_batch_apply__callback_sees_every_chunk_once_and_resumes():
 def test_chunk_plan__is_a_multiple_of_the_devices():
     assert chunk_plan(100, 30, 4) == 32
     assert chunk_plan(3, 30, 2) == 4
+
+
+def test_chunk_ladder__powers_of_two_times_the_devices_up_to_the_chunk_size():
+    assert chunk_ladder(256, 1) == (1, 2, 4, 8, 16, 32, 64, 128, 256)
+    assert chunk_ladder(30, 4) == (4, 8, 16, 32)
+    assert chunk_ladder(100, 2, min_chunk=16) == (16, 32, 64, 100)
+    assert chunk_ladder(256, 2, min_chunk=256) == (256,)
+    assert [chunk_plan(t, 256, 1) for t in (1, 3, 5, 100, 256, 1000)] == [1, 4, 8, 128, 256, 256]
+
+
+def _xy_norm(xy, scale):
+    return jnp.sqrt(jnp.sum(xy**2)) * scale
+
+
+def test_batch_apply__sizes_on_one_rung_share_a_program_and_padding_changes_nothing():
+    rng = np.random.default_rng(0)
+    xy = rng.normal(size=(40, 2))
+    scale = np.float64(2.0)
+    full = batch_apply(_xy_norm, (xy[:8],), (scale,), chunk_size=32)  # rung 8, no padding
+    n = programs_compiled(_xy_norm)
+    for b in (5, 6, 7):  # the same rung, padded: no new program, the same values
+        np.testing.assert_array_equal(batch_apply(_xy_norm, (xy[:b],), (scale,), chunk_size=32), full[:b])
+    assert programs_compiled(_xy_norm) == n
+    seen = []
+    out = batch_apply(_xy_norm, (xy,), (scale,), chunk_size=16, min_chunk=16, progress=seen.append)
+    np.testing.assert_allclose(out, np.sqrt(np.sum(xy**2, axis=1)) * scale, rtol=1e-15)
+    assert seen == [16, 16, 8]
+
+
+def test_batch_apply__sequential_map_equals_the_unbatched_function():
+    scene = Scene()
+    params = make_params(scene, "top_to_bottom", 7.0, dtype=np.float64)
+    lay = np.asarray(random_beats(jax.random.PRNGKey(3), scene, 5))
+    one = jax.jit(_beat_time)
+    direct = np.array([float(one(x, params)) for x in lay])
+    got = batch_apply(_beat_time, (lay,), (params,), chunk_size=4, vectorize=False, devices=1)
+    np.testing.assert_array_equal(got, direct)

@@ -9,10 +9,16 @@ import jax
 import numpy as np
 import pytest
 
+from deltasort_jax.baselines import physics
+from deltasort_jax.baselines.physics import (
+    K_MT,
+    MoveLaw,
+    bow_length_scalar,
+    move_duration_scalar,
+    move_time_scalar,
+)
 from deltasort_jax.baselines.reference import (
     RefParams,
-    bow_length,
-    move_time,
     simulate_beat_reference,
     simulate_reference,
     solve_intercept,
@@ -21,15 +27,13 @@ from deltasort_jax.model.layouts import random_beats, random_layouts
 from deltasort_jax.model.scene import Scene, make_params
 
 SCENE = Scene()
-K = 1.0 / math.pi + 0.5
+LAW = MoveLaw(SCENE.h_mm, SCENE.corner_radius_mm, SCENE.v_max_mm_s, SCENE.a_max_mm_s2)
 
 
-def _t(d, scene=SCENE):
-    """Move time over horizontal distance d from first principles (eqs. 2-3, 20)."""
-    r_eff = min(scene.corner_radius_mm, d / 2, scene.h_mm)
-    s = d + 2 * scene.h_mm - (4 - math.pi) * r_eff
-    t_a = scene.v_max_mm_s / (K * scene.a_max_mm_s2)
-    return s / scene.v_max_mm_s + t_a if s >= scene.v_max_mm_s * t_a else 2 * math.sqrt(s / (K * scene.a_max_mm_s2))
+def _t(d):
+    """Move time over horizontal distance d (eqs. 2-3, 20; the baselines' closed forms,
+    which tests/test_motion.py checks against the engine's)."""
+    return move_duration_scalar(d, LAW)
 
 
 def _ref_params(speed, slot=(0.0, 200.0), start=(0.0, 0.0), n_slots=1):
@@ -69,8 +73,8 @@ def test_reference__one_item_by_hand():
     assert res.t_place[0] == pytest.approx(t_place, abs=1e-11)
     assert res.beat_time_s == pytest.approx(t_place + SCENE.place_dwell_s, abs=1e-11)
     assert res.misses == 0 and res.lost_items == []
-    assert res.strokes_mm == pytest.approx(bow_length(math.hypot(*pick), 150.0, SCENE.corner_radius_mm)
-                                           + bow_length(math.dist(pick, slot), 150.0, SCENE.corner_radius_mm))
+    assert res.strokes_mm == pytest.approx(bow_length_scalar(math.hypot(*pick), 150.0, SCENE.corner_radius_mm)
+                                           + bow_length_scalar(math.dist(pick, slot), 150.0, SCENE.corner_radius_mm))
 
 
 def test_reference__static_belt_fs_picks_by_x_and_moves_take_T_of_S():
@@ -91,7 +95,7 @@ def test_reference_greedy_nc__picks_the_least_two_move_path():
     p = _ref_params(0.0, slot=(-300.0, 100.0), n_slots=3)
     items = np.array([[-250.0, -100.0], [0.0, -80.0], [300.0, -300.0]])
     res = simulate_beat_reference(items, p, "greedy_nc")
-    path = [bow_length(math.hypot(*a), 150, SCENE.corner_radius_mm) + bow_length(math.dist(a, (-300.0, 100.0)), 150, SCENE.corner_radius_mm)
+    path = [bow_length_scalar(math.hypot(*a), 150, SCENE.corner_radius_mm) + bow_length_scalar(math.dist(a, (-300.0, 100.0)), 150, SCENE.corner_radius_mm)
             for a in items]
     assert res.item[0] == int(np.argmin(path))
 
@@ -161,10 +165,58 @@ def test_reference__continuous_beats_chain_on_one_clock():
 
 
 def test_reference__agrees_with_move_time_closed_form_switch():
-    t_a = SCENE.v_max_mm_s / (K * SCENE.a_max_mm_s2)
+    t_a = SCENE.v_max_mm_s / (K_MT * SCENE.a_max_mm_s2)
     s = SCENE.v_max_mm_s * t_a
-    assert move_time(s, SCENE.v_max_mm_s, SCENE.a_max_mm_s2) == pytest.approx(2 * t_a)
-    assert move_time(s * (1 - 1e-12), SCENE.v_max_mm_s, SCENE.a_max_mm_s2) == pytest.approx(2 * t_a)
+    assert move_time_scalar(s, SCENE.v_max_mm_s, SCENE.a_max_mm_s2) == pytest.approx(2 * t_a)
+    assert move_time_scalar(s * (1 - 1e-12), SCENE.v_max_mm_s, SCENE.a_max_mm_s2) == pytest.approx(2 * t_a)
+
+
+# ---------------------------------------------------------------------------------
+# the baselines' physics: its array and scalar forms, Newton against bracketing
+# ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("radius", [0.0, 50.0, 100.0, 150.0])
+def test_physics__array_and_scalar_forms_agree_to_the_last_bit(radius):
+    law = LAW._replace(r=radius)
+    rng = np.random.default_rng(21)
+    d = np.r_[0.0, 2 * radius, np.nextafter(2 * radius, 0.0), rng.uniform(0.0, 1100.0, 2000),
+              rng.uniform(0.0, 2 * radius + 1.0, 500)]
+    s = physics.bow_length(d, law.h, law.r)
+    np.testing.assert_array_equal(s, [bow_length_scalar(q, law.h, law.r) for q in d])
+    np.testing.assert_array_equal(physics.move_time(s, law.v_max, law.a_max),
+                                  [move_time_scalar(q, law.v_max, law.a_max) for q in s])
+    np.testing.assert_array_equal(physics.move_time_slope(s, law.v_max, law.a_max),
+                                  [physics.move_time_slope_scalar(q, law.v_max, law.a_max) for q in s])
+    np.testing.assert_array_equal(physics.move_duration(d, law), [move_duration_scalar(q, law) for q in d])
+    x = rng.uniform(-400.0, 400.0, 2000)
+    np.testing.assert_array_equal(
+        physics.risk_f(x, SCENE.x_min_mm, 1000.0, 0.2),
+        [physics.risk_f_scalar(q, SCENE.x_min_mm, 1000.0, 0.2) for q in x],
+    )
+    # float32 in, float32 out (the benchmark's dtype)
+    d32 = d.astype(np.float32)
+    law32 = MoveLaw(*(np.float32(q) for q in law))
+    for got in (physics.bow_length(d32, law32.h, law32.r), physics.bow_length_slope(d32, law32.h, law32.r),
+                physics.move_duration(d32, law32), physics.risk_f(x.astype(np.float32), np.float32(-400.0),
+                                                                  np.float32(1000.0), np.float32(0.2))):
+        assert got.dtype == np.float32
+
+
+@pytest.mark.parametrize("speed", [0.0, 7.0, 60.0, "max"])
+def test_physics__newton_intercept_matches_bracketing(speed):
+    v = SCENE.max_belt_speed_mm_s if speed == "max" else speed
+    rng = np.random.default_rng(22)
+    n = 300
+    p = rng.uniform(-400.0, 400.0, (n, 2))
+    a = np.c_[rng.uniform(-400.0, 400.0, n), rng.uniform(-375.0, -75.0, n)]
+    a[: n // 4] = p[: n // 4] + rng.normal(0.0, 3.0, (n // 4, 2))  # near the kinks of T(S(d))
+    exact = np.array([physics.intercept_time_exact(*p[i], *a[i], v, LAW) for i in range(n)])
+    newton = physics.intercept_time(p[:, 0], p[:, 1], a[:, 0], a[:, 1], v, LAW)
+    scalar = np.array([physics.intercept_time_scalar(*p[i], *a[i], v, LAW) for i in range(n)])
+    assert np.max(np.abs(newton - exact)) < 1e-9
+    assert np.max(np.abs(scalar - exact)) < 1e-9
+    # the pick point lies where the item is when the robot gets there (eq. 9)
+    d = np.hypot(a[:, 0] - v * exact - p[:, 0], a[:, 1] - p[:, 1])
+    assert np.max(np.abs(physics.move_duration(d, LAW) - exact)) < 1e-11
 
 
 # ---------------------------------------------------------------------------------

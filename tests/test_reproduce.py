@@ -1,5 +1,5 @@
-"""``deltasort reproduce`` end to end on a hidden tiny pipeline (the GA included): the
-CSVs, REPORT.md naming every number of the paper's Tables 2-4, and manifest.json."""
+"""``reproduce`` end to end on the test profile's sizes (the GA included): the CSVs,
+REPORT.md naming every number of the paper's Tables 2-4, and manifest.json."""
 
 from __future__ import annotations
 
@@ -11,8 +11,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from deltasort_jax.cli.main import build_parser, main
-from deltasort_jax.studies.tables import PAPER_MATCHING_SPEED, ga_available, paper_table
+from deltasort_jax.cli.main import build_parser
+from deltasort_jax.planners.ga import GAConfig
+from deltasort_jax.report.render import write_report
+from deltasort_jax.runtime import sweeps
+from deltasort_jax.studies import reproduce
+from deltasort_jax.studies.context import Context
+from deltasort_jax.studies.paper import PAPER_MATCHING_SPEED, paper_table
+from deltasort_jax.studies.sizes import CHUNKS, GA
 
 REPO = Path(__file__).resolve().parents[1]
 FILES = ["table2_beats.csv", "table2_stats.csv", "table2_samples.csv", "table3.csv", "table3_trend.csv",
@@ -20,11 +26,21 @@ FILES = ["table2_beats.csv", "table2_stats.csv", "table2_samples.csv", "table3.c
          "matching_speed_grid.csv", "REPORT.md", "manifest.json"]
 
 
+COMMAND = "deltasort reproduce --seed 1 (test profile)"
+
+
+def run_test_profile(out, steps):
+    ctx = Context(out_dir=out, cache_dir=out / ".cache", progress=False, **CHUNKS["test"])
+    manifest = reproduce.run(ctx, seed=1, profile="test", ga_config=GAConfig(**GA["test"]), steps=steps,
+                             command=COMMAND)
+    write_report(out)
+    return 0 if manifest["ok"] else 1
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    rc = main(["reproduce", "--tiny", "--steps", "table2,table3,table4,matching-speed", "--out", str(out),
-               "--no-progress", "--no-jax-cache", "--seed", "1"])
+    rc = run_test_profile(out, ["table2", "table3", "table4", "matching-speed"])
     return rc, out
 
 
@@ -35,10 +51,8 @@ def test_reproduce_tiny__writes_every_table_the_report_and_the_manifest(tiny_run
         assert (out / name).exists(), name
     assert (out / ".cache" / ".gitignore").read_text() == "*\n"
     stats = pd.read_csv(out / "table2_stats.csv").set_index("strategy")
-    if ga_available():  # GES ran on the GA's planner (2 beats in the tiny pipeline)
-        assert stats.loc["GES1", "n_beats"] == 2 and stats.loc["GES1", "mean_beat_time_s"] > 0
-    else:
-        assert "not available" in stats.loc["GES1", "note"]
+    # GES ran on the GA's planner (2 beats in the test profile)
+    assert stats.loc["GES1", "n_beats"] == 2 and stats.loc["GES1", "mean_beat_time_s"] > 0
 
 
 def test_reproduce_tiny__report_names_every_paper_number(tiny_run):
@@ -62,7 +76,7 @@ def test_reproduce_tiny__report_names_every_paper_number(tiny_run):
 def test_reproduce_tiny__manifest_records_configuration_versions_git_and_times(tiny_run):
     _, out = tiny_run
     m = json.loads((out / "manifest.json").read_text())
-    assert m["command"].startswith("deltasort reproduce --tiny --seed 1")
+    assert m["command"] == COMMAND
     assert m["seed"] == 1 and m["quick"] is True
     assert m["sizes"]["table4"] == {"seeds": 4, "beats": 6}
     assert m["scene"]["a_max_mm_s2"] > 0 and "slots_mm" in m["scene"]
@@ -77,16 +91,12 @@ def test_reproduce_tiny__manifest_records_configuration_versions_git_and_times(t
 
 def test_reproduce_tiny__rerun_reuses_every_finished_chunk(tiny_run, monkeypatch):
     _, out = tiny_run
-    from deltasort_jax.runtime import parallel
-
     def no_compute(*a, **k):
         raise AssertionError("a finished chunk was recomputed")
 
     before = pd.read_csv(out / "table4_runs.csv")
-    monkeypatch.setattr(parallel, "batch_apply", no_compute)
-    rc = main(["reproduce", "--tiny", "--steps", "table4,matching-speed", "--out", str(out), "--no-progress",
-               "--no-jax-cache", "--seed", "1"])
-    assert rc == 0
+    monkeypatch.setattr(sweeps, "batch_apply", no_compute)  # every sweep chunk is computed through it
+    assert run_test_profile(out, ["table4", "matching-speed"]) == 0
     pd.testing.assert_frame_equal(pd.read_csv(out / "table4_runs.csv"), before)
 
 

@@ -108,7 +108,7 @@ def test_beats_for_seeds__equals_random_beats_of_each_seed():
 
 
 def test_greedy_with_lambda_zero__equals_greedy_nc_bit_for_bit():
-    """tables.engine_policy runs GRS-NC as GRS with lambda = 0 (one compiled program)."""
+    """Policy greedy_nc declares same_as = (greedy, 0): sweeps run GRS-NC as GRS with lambda = 0."""
     scene = Scene()
     layout = sweeps.beats_for_seeds([5], scene, 4, True, np.float32)[0]
     for speed in (7.5, 9.5):  # 9.5 mm/s: a backlog, items reach x < 0 and some are lost
@@ -197,14 +197,15 @@ _DEVICES_CHILD = textwrap.dedent("""
     set_host_devices(4)
     import jax
     import numpy as np
-    from deltasort_jax.studies import tables
+    from deltasort_jax.studies.context import Context
+    from deltasort_jax.studies.runs import continuous_runs, single_beats
 
     assert len(jax.devices()) == 4, jax.devices()
     out = {}
     for d in (1, 4):
-        ctx = tables.Context(devices=d, cache_dir=None, progress=False, chunk_single=8, chunk_continuous=8)
-        single = tables.single_beats(ctx, "greedy", ["GRS1", "GRS2NC"], 0, 10, [7.0, 8.0])
-        cont = tables.continuous_runs(ctx, "fs", ["FS1", "FS2"], np.arange(5), [7.5, 16.0], 4)
+        ctx = Context(devices=d, cache_dir=None, progress=False, chunk_single=8, chunk_continuous=8)
+        single = single_beats(ctx, "greedy", ["GRS1", "GRS2NC"], 0, 10, [7.0, 8.0])
+        cont = continuous_runs(ctx, "fs", ["FS1", "FS2"], np.arange(5), [7.5, 16.0], 4)
         for s, r in list(single.items()) + list(cont.items()):
             for f, v in r.items():
                 out[f"{d}/{s}/{f}"] = v

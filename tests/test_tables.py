@@ -13,9 +13,14 @@ from scipy import stats
 from deltasort_jax.cli.main import main
 from deltasort_jax.engine.simulate import simulate_run_jit
 from deltasort_jax.model.scene import Scene, make_params
-from deltasort_jax.runtime import parallel
+from deltasort_jax.runtime import parallel, sweeps
 from deltasort_jax.runtime.sweeps import beats_for_seeds
-from deltasort_jax.studies import tables
+from deltasort_jax.studies import context, runs
+from deltasort_jax.studies import stats as study_stats
+from deltasort_jax.studies.matching_speed import run_matching_speed
+from deltasort_jax.studies.table2 import run_table2
+from deltasort_jax.studies.table3 import run_table3
+from deltasort_jax.studies.table4 import run_table4
 
 # the chunk sizes of the hidden --tiny / --quick pipelines: compiled programs are shared
 CTX = dict(chunk_single=256, chunk_continuous=32, chunk_ga=2, progress=False)
@@ -26,25 +31,25 @@ CTX = dict(chunk_single=256, chunk_continuous=32, chunk_ga=2, progress=False)
 # ---------------------------------------------------------------------------------
 def test_mean_ci__is_the_student_t_interval():
     x = np.random.default_rng(0).normal(28.0, 0.7, 37)
-    m = tables.mean_ci(x)
+    m = study_stats.mean_ci(x)
     lo, hi = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
     assert (m["n"], m["mean"], m["sd"]) == (37, pytest.approx(x.mean()), pytest.approx(x.std(ddof=1)))
     assert (m["lo"], m["hi"]) == (pytest.approx(lo), pytest.approx(hi))
-    one = tables.mean_ci([3.0])
+    one = study_stats.mean_ci([3.0])
     assert one["mean"] == 3.0 and math.isnan(one["sd"]) and math.isnan(one["lo"])
 
 
 def test_ratio_gain__equals_the_delta_method_by_hand_and_covers_95_percent():
     fs = np.array([28.0, 27.5, 29.0, 28.2, 27.9])
     x = np.array([26.0, 26.1, 27.0, 26.4, 26.2])
-    g = tables.ratio_gain(fs, x)
+    g = study_stats.ratio_gain(fs, x)
     r = x.mean() / fs.mean()
     z = (x - r * fs) / fs.mean()
     half = stats.t.ppf(0.975, 4) * z.std(ddof=1) / math.sqrt(5)
     assert g["gain"] == pytest.approx(100 * (fs.mean() - x.mean()) / fs.mean())
     assert (g["lo"], g["hi"]) == (pytest.approx(100 * (1 - r - half)), pytest.approx(100 * (1 - r + half)))
     # an exact scaling has no uncertainty
-    e = tables.ratio_gain(fs, 0.9 * fs)
+    e = study_stats.ratio_gain(fs, 0.9 * fs)
     assert e["gain"] == pytest.approx(10.0) and e["lo"] == pytest.approx(10.0) and e["hi"] == pytest.approx(10.0)
     # coverage of the paired interval for a known true gain of 5 %
     rng = np.random.default_rng(1)
@@ -53,30 +58,30 @@ def test_ratio_gain__equals_the_delta_method_by_hand_and_covers_95_percent():
     for _ in range(reps):
         f = rng.normal(28.0, 0.75, 30)
         xx = 0.95 * f + rng.normal(0.0, 0.3, 30)
-        gi = tables.ratio_gain(f, xx)
+        gi = study_stats.ratio_gain(f, xx)
         hits += gi["lo"] <= 5.0 <= gi["hi"]
     assert 0.93 <= hits / reps <= 0.97
     with pytest.raises(ValueError, match="same length"):
-        tables.ratio_gain(fs, x[:3])
+        study_stats.ratio_gain(fs, x[:3])
 
 
 def test_wilson_and_pitman_morgan__known_values():
-    lo, hi = tables.wilson(0, 10)
+    lo, hi = study_stats.wilson(0, 10)
     assert lo == 0.0 and hi == pytest.approx(1.959964**2 / (10 + 1.959964**2), rel=1e-5)
-    lo, hi = tables.wilson(10, 10)
+    lo, hi = study_stats.wilson(10, 10)
     assert hi == pytest.approx(1.0) and lo == pytest.approx(1 - 1.959964**2 / (10 + 1.959964**2), rel=1e-5)
     rng = np.random.default_rng(2)
     a = rng.normal(0, 1.0, 400)
-    same = tables.paired_sd_ratio(a, a * 0.0 + rng.normal(0, 1.0, 400))
-    half = tables.paired_sd_ratio(a, 0.5 * a + rng.normal(0, 0.05, 400))
+    same = study_stats.paired_sd_ratio(a, a * 0.0 + rng.normal(0, 1.0, 400))
+    half = study_stats.paired_sd_ratio(a, 0.5 * a + rng.normal(0, 0.05, 400))
     assert same["p"] > 0.01 and half["p"] < 1e-6 and half["ratio"] == pytest.approx(0.5, abs=0.05)
 
 
 def test_consistent_with_mean_of__uses_the_10_beat_standard_error():
     ours = np.random.default_rng(3).normal(28.0, 0.7, 1000)
-    ok, z = tables.consistent_with_mean_of(28.3, ours)
+    ok, z = study_stats.consistent_with_mean_of(28.3, ours)
     assert ok and z == pytest.approx((28.3 - ours.mean()) / (ours.std(ddof=1) * math.sqrt(0.1 + 0.001)))
-    assert tables.consistent_with_mean_of(29.0, ours)[0] is False
+    assert study_stats.consistent_with_mean_of(29.0, ours)[0] is False
 
 
 # ---------------------------------------------------------------------------------
@@ -89,8 +94,8 @@ TABLE2_STATS_COLUMNS = [
 
 
 def test_table2__csvs_have_the_paper_layout_and_match_a_direct_simulation(tmp_path):
-    ctx = tables.Context(out_dir=tmp_path, cache_dir=tmp_path / ".cache", **CTX)
-    tables.run_table2(ctx, seed=3, beats=6, protocol_beats=4, ges_beats=0, strategies=["GRS1", "GRS2NC"])
+    ctx = context.Context(out_dir=tmp_path, cache_dir=tmp_path / ".cache", **CTX)
+    run_table2(ctx, seed=3, beats=6, protocol_beats=4, ges_beats=0, strategies=["GRS1", "GRS2NC"])
     beats = pd.read_csv(tmp_path / "table2_beats.csv")
     assert list(beats.columns) == ["beat", "BT_FS1_s", "BT_GRS1_s", "P_GRS1_pct", "ST_GRS1_s", "BT_FS2_s",
                                    "seed"]
@@ -113,8 +118,8 @@ def test_table2__csvs_have_the_paper_layout_and_match_a_direct_simulation(tmp_pa
     fs = samples[samples.strategy == "FS1"].beat_time_s.to_numpy()
     grs = samples[samples.strategy == "GRS1"].beat_time_s.to_numpy()
     row = stats_df.set_index("strategy").loc["GRS1"]
-    m = tables.mean_ci(grs)
-    g = tables.ratio_gain(fs, grs)
+    m = study_stats.mean_ci(grs)
+    g = study_stats.ratio_gain(fs, grs)
     assert row.n_beats == 6
     assert (row.mean_beat_time_s, row.sd_beat_time_s, row.ci95_low_s) == (
         pytest.approx(m["mean"], rel=1e-5), pytest.approx(m["sd"], rel=1e-4), pytest.approx(m["lo"], rel=1e-5))
@@ -130,8 +135,8 @@ def test_table2__csvs_have_the_paper_layout_and_match_a_direct_simulation(tmp_pa
 
 
 def test_table3__belt_travel_is_speed_times_mean_beat_time(tmp_path):
-    ctx = tables.Context(out_dir=tmp_path, cache_dir=None, **CTX)
-    tables.run_table3(ctx, seed=0, beats=5, speeds=[6.0, 8.0], strategies=["FS2"])
+    ctx = context.Context(out_dir=tmp_path, cache_dir=None, **CTX)
+    run_table3(ctx, seed=0, beats=5, speeds=[6.0, 8.0], strategies=["FS2"])
     t3 = pd.read_csv(tmp_path / "table3.csv")
     assert list(t3.columns[:7]) == ["strategy", "v_conveyor_mm_s", "n_beats", "mean_beat_time_s", "sd_beat_time_s",
                                     "ci95_low_s", "ci95_high_s"]
@@ -146,8 +151,8 @@ def test_table3__belt_travel_is_speed_times_mean_beat_time(tmp_path):
 
 
 def test_table4__success_rate_and_totals_follow_the_runs(tmp_path):
-    ctx = tables.Context(out_dir=tmp_path, cache_dir=None, **CTX)
-    tables.run_table4(ctx, seed=0, seeds=4, beats=6, speeds=[7.0, 30.0], strategies=["FS1", "GRS2NC"])
+    ctx = context.Context(out_dir=tmp_path, cache_dir=None, **CTX)
+    run_table4(ctx, seed=0, seeds=4, beats=6, speeds=[7.0, 30.0], strategies=["FS1", "GRS2NC"])
     t4 = pd.read_csv(tmp_path / "table4.csv")
     runs = pd.read_csv(tmp_path / "table4_runs.csv")
     assert list(t4.columns[:7]) == ["strategy", "v_conveyor_mm_s", "n_beats", "n_seeds", "n_success",
@@ -174,8 +179,8 @@ def test_table4__success_rate_and_totals_follow_the_runs(tmp_path):
 
 
 def test_matching_speed__bisection_ends_with_no_miss_below_and_a_miss_one_tolerance_above(tmp_path):
-    ctx = tables.Context(out_dir=tmp_path, cache_dir=None, **CTX)
-    tables.run_matching_speed(ctx, seed=0, seeds=3, beats=6, bracket=(4.0, 20.0), iters=7, grid_seeds=1,
+    ctx = context.Context(out_dir=tmp_path, cache_dir=None, **CTX)
+    run_matching_speed(ctx, seed=0, seeds=3, beats=6, bracket=(4.0, 20.0), iters=7, grid_seeds=1,
                               grid_step=4.0, bt_beats=4, strategies=["FS1", "GRS1NC"])
     per = pd.read_csv(tmp_path / "matching_speed.csv")
     summary = pd.read_csv(tmp_path / "matching_speed_summary.csv")
@@ -225,7 +230,8 @@ def test_bad_input__is_a_clear_error_before_anything_compiles(argv, message, tmp
     def no_compile(*a, **k):
         raise AssertionError("batch_apply reached: validation came too late")
 
-    monkeypatch.setattr(parallel, "batch_apply", no_compile)
+    for mod in (parallel, sweeps, runs):  # every module that calls it, by the name it imported
+        monkeypatch.setattr(mod, "batch_apply", no_compile)
     rc = main(argv + ["--out", str(tmp_path / "o"), "--no-progress", "--no-jax-cache"])
     assert rc == 2
     err = capsys.readouterr().err

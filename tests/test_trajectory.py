@@ -19,6 +19,7 @@ from deltasort_jax.model.motion import bow_path_length, modified_trapezoid_durat
 from deltasort_jax.model.scene import Scene, make_params
 from deltasort_jax.robot import trajectory as tr
 from deltasort_jax.robot.kinematics import ik, make_kin
+from deltasort_jax.runtime.parallel import programs_compiled
 
 SCENE = Scene()
 PARAMS = make_params(SCENE, dtype=np.float64)
@@ -30,17 +31,10 @@ _segment_times = jax.jit(tr.segment_times)
 
 def _samples(t, a, b):
     """JointSample at times t (M,) of the move a -> b, through the package's own
-    fixed-size jitted sampler (one compile shared by every test)."""
+    fixed-size batched sampler (one compile shared by every test)."""
     t = np.asarray(t, np.float64)
-    outs = []
-    for lo in range(0, len(t), tr._CHUNK):
-        part = t[lo:lo + tr._CHUNK]
-        pad = np.pad(part, (0, tr._CHUNK - len(part)), mode="edge")
-        ab = lambda v: np.broadcast_to(np.asarray(v, np.float64), (tr._CHUNK, 2))
-        out = tr._sample_chunk(pad, ab(a), ab(b), PARAMS, np.float64(Z0), KIN)
-        n = len(part)
-        outs.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+    ab = lambda v: np.broadcast_to(np.asarray(v, np.float64), (len(t), 2))
+    return tr.joint_samples(t, ab(a), ab(b), PARAMS, np.float64(Z0), KIN)
 
 
 def _one_move(a, b):
@@ -179,7 +173,7 @@ def test_sample_moves__an_unreachable_point_raises_naming_the_move(tmp_path):
 def test_move_peaks__catch_the_short_corner_arcs_of_a_short_move():
     a, b = (0.0, 0.0), (6.0, 3.0)  # R_eff = d / 2 = 3.35 mm
     pk = tr.events_peaks(_one_move(a, b), SCENE, 64)
-    dense = _samples(np.linspace(0.0, float(pk.duration_s[0]), 3 * tr._CHUNK), a, b)
+    dense = _samples(np.linspace(0.0, float(pk.duration_s[0]), 3 * tr.SAMPLE_CHUNK), a, b)
     np.testing.assert_allclose(pk.speed[0], np.abs(dense.omega).max(axis=0), rtol=5e-3)
     np.testing.assert_allclose(pk.accel[0], np.abs(dense.alpha).max(axis=0), rtol=0.03)
     uniform = _samples(np.linspace(0.0, float(pk.duration_s[0]), 64), a, b)
@@ -277,7 +271,8 @@ def test_event_logs_of_any_length__reuse_one_compiled_program():
     short = tr.Moves(*(f[:7] for f in moves))
     tr.sample_moves(short, SCENE, 0.01)
     tr.events_peaks(short, SCENE, 64)
-    sizes = tr._sample_chunk._cache_size(), tr._peaks_jit._cache_size()
+    programs = lambda: (programs_compiled(tr.joint_sample), programs_compiled(tr.move_peaks_fn(64)))
+    sizes = programs()
     tr.sample_moves(moves, SCENE, 0.003)
     tr.events_peaks(moves, SCENE, 64)
-    assert (tr._sample_chunk._cache_size(), tr._peaks_jit._cache_size()) == sizes
+    assert programs() == sizes

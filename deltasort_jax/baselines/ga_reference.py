@@ -1,4 +1,4 @@
-"""A straightforward NumPy/Python genetic algorithm, the baseline of :func:`deltasort_jax.planners.ga.bench_ga`.
+"""A straightforward NumPy/Python genetic algorithm, the baseline of :func:`deltasort_jax.studies.bench.bench_ga`.
 
 Same encoding, operators, sizes and fitness as :mod:`deltasort_jax.planners.ga` (tournament
 selection, OX1 or PMX crossover, swap and inversion mutation, elitism, fitness =
@@ -11,7 +11,8 @@ not in distribution.
 
 The beat simulator here is a NumPy port of :func:`deltasort_jax.engine.simulate.beat_step`
 (same step semantics, same closed-form reachability test, same Newton solution of
-eq. 9); the tests check that both give the same beat times. ``vectorized=True``
+eq. 9, all from the baselines' :mod:`.physics`); the tests check that both give the
+same beat times. ``vectorized=True``
 evaluates the whole population at once instead ((P, N) arrays per slot), the faster
 NumPy formulation, reported beside the straightforward one.
 """
@@ -23,9 +24,19 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..planners.ga import GAConfig, check_config
-
-K_MT = 1.0 / math.pi + 0.5  # v(T_a) = K_MT a_max T_a (integral of eq. 17)
+from ..planners.ga.config import GAConfig, check_config
+from .physics import (
+    MoveLaw,
+    bow_length,
+    cross_time,
+    entry_time,
+    intercept_time,
+    intercept_time_scalar,
+    move_duration,
+    move_duration_scalar,
+    reachable,
+    risk_f,
+)
 
 
 class NpParams(NamedTuple):
@@ -58,94 +69,24 @@ class NpParams(NamedTuple):
             np.asarray(params.slots_mm, dtype=np.float64),
         )
 
+    @property
+    def law(self) -> MoveLaw:
+        """h, R, v_max, a_max of every move."""
+        return MoveLaw(self.h, self.r, self.v_max, self.a_max)
+
 
 # ---------------------------------------------------------------------------------
-# closed forms (eqs. 2-3, 19-20 as fixed in MODEL.md), NumPy, elementwise
+# policies
 # ---------------------------------------------------------------------------------
-def bow_length(d, p: NpParams):
-    """S(d) = d + 2h - (4 - pi) R_eff, R_eff = min(R, d/2, h) (eqs. 2-3)."""
-    return d + 2.0 * p.h - (4.0 - math.pi) * np.minimum(np.minimum(p.r, 0.5 * d), p.h)
-
-
-def move_time(s, p: NpParams):
-    """T(S): S / v_max + T_a if v_max is reached, else 2 sqrt(S / (k a_max))."""
-    t_a = p.v_max / (K_MT * p.a_max)
-    return np.where(s >= p.v_max * t_a, s / p.v_max + t_a, 2.0 * np.sqrt(np.maximum(s, 0.0) / (K_MT * p.a_max)))
-
-
-def _move_time_slope(s, p: NpParams):
-    t_a = p.v_max / (K_MT * p.a_max)
-    return np.where(s >= p.v_max * t_a, 1.0 / p.v_max, 1.0 / np.sqrt(K_MT * p.a_max * np.maximum(s, 1e-12)))
-
-
-def intercept_time(px, py, ax, ay, p: NpParams, iterations: int = 4):
-    """eq. 9 by Newton's method from tau_0 = T(S(|A - P|)) (as the engine)."""
-    v = p.v
-
-    def g_and_slope(tau):
-        x = ax - v * tau
-        d = np.sqrt((x - px) ** 2 + (ay - py) ** 2)
-        s = bow_length(d, p)
-        slope_s = np.where(0.5 * d < min(p.r, p.h), 1.0 - 0.5 * (4.0 - math.pi), 1.0)
-        dd = np.where(d > 0, -v * (x - px) / np.where(d > 0, d, 1.0), 0.0)
-        return move_time(s, p), _move_time_slope(s, p) * slope_s * dd
-
-    tau, _ = g_and_slope(np.zeros_like(np.asarray(ax, dtype=np.float64)))
-    for _ in range(iterations):
-        g, dg = g_and_slope(tau)
-        tau = tau - (g - tau) / (dg - 1.0)
-    return tau
-
-
-def _move_time_scalar(d: float, p: NpParams) -> float:
-    """T(S(d)) of one move, in Python floats."""
-    s = d + 2.0 * p.h - (4.0 - math.pi) * min(p.r, 0.5 * d, p.h)
-    t_a = p.v_max / (K_MT * p.a_max)
-    return s / p.v_max + t_a if s >= p.v_max * t_a else 2.0 * math.sqrt(max(s, 0.0) / (K_MT * p.a_max))
-
-
-def intercept_time_scalar(px: float, py: float, ax: float, ay: float, p: NpParams, iterations: int = 4) -> float:
-    """:func:`intercept_time` for one item, in Python floats (the per-child simulator's
-    hot scalar path: NumPy calls on scalars would cost ~1 us each)."""
-    v, t_a = p.v, p.v_max / (K_MT * p.a_max)
-    slope_s_short = 1.0 - 0.5 * (4.0 - math.pi)
-    r_min = min(p.r, p.h)
-
-    def g_and_slope(tau):
-        x = ax - v * tau
-        d = math.hypot(x - px, ay - py)
-        s = d + 2.0 * p.h - (4.0 - math.pi) * min(p.r, 0.5 * d, p.h)
-        if s >= p.v_max * t_a:
-            g, dg_ds = s / p.v_max + t_a, 1.0 / p.v_max
-        else:
-            g = 2.0 * math.sqrt(max(s, 0.0) / (K_MT * p.a_max))
-            dg_ds = 1.0 / math.sqrt(K_MT * p.a_max * max(s, 1e-12))
-        dd = -v * (x - px) / d if d > 0 else 0.0
-        return g, dg_ds * (slope_s_short if 0.5 * d < r_min else 1.0) * dd
-
-    tau, _ = g_and_slope(0.0)
-    for _ in range(iterations):
-        g, dg = g_and_slope(tau)
-        tau = tau - (g - tau) / (dg - 1.0)
-    return tau
-
-
-def reachable(px, py, x, y, p: NpParams):
-    """Whether an item at (x, y) can be met before x_min (the engine's closed form)."""
-    d_star = np.sqrt((p.x_min - px) ** 2 + (y - py) ** 2)
-    return (x - p.x_min) > p.v * move_time(bow_length(d_star, p), p)
-
-
 def _policy_cost(policy, x, y, rx, ry, sx, sy, priority, p: NpParams):
     if policy == "order":
         return priority.astype(np.float64)
     if policy == "fs":
         return x
-    s = bow_length(np.sqrt((x - rx) ** 2 + (y - ry) ** 2), p) + bow_length(
-        np.sqrt((x - sx) ** 2 + (y - sy) ** 2), p)
+    s = bow_length(np.sqrt((x - rx) ** 2 + (y - ry) ** 2), p.h, p.r) + bow_length(
+        np.sqrt((x - sx) ** 2 + (y - sy) ** 2), p.h, p.r)
     if policy == "greedy":  # eq. 11 with f of eq. 12
-        rel = (x - p.x_min) / p.f_unit + p.f_offset
-        s = s - p.lam * np.where(x >= 0.0, 0.0, 1.0 / np.maximum(rel, p.f_offset))
+        s = s - p.lam * risk_f(x, p.x_min, p.f_unit, p.f_offset)
     return s
 
 
@@ -166,9 +107,9 @@ def simulate_beat_np(items_xy, p: NpParams, policy="order", priority=None, t0=0.
     x0, y0 = items_xy[:, 0], items_xy[:, 1]
     n = x0.shape[0]
     v = p.v
-    cross = (x0 - p.x_min) / v if v > 0 else np.full(n, np.inf)
-    gap = np.maximum(x0 - p.x_max, 0.0)
-    entry = np.where(gap > 0, gap / v, 0.0) if v > 0 else np.where(gap > 0, np.inf, 0.0)
+    law = p.law
+    cross = cross_time(x0, v, p.x_min)
+    entry = entry_time(x0, v, p.x_max)
     taken = np.zeros(n, bool)
     lost = np.zeros(n, bool)
     lost_t = np.full(n, np.inf)
@@ -180,7 +121,7 @@ def simulate_beat_np(items_xy, p: NpParams, policy="order", priority=None, t0=0.
     def candidates(t):
         x = x0 - v * t
         pending = ~(taken | lost)
-        ok = reachable(rx, ry, x, y0, p)
+        ok = reachable(rx, ry, x, y0, v, p.x_min, law)
         newly_lost = pending & ~ok
         lost_t[newly_lost] = np.minimum(cross[newly_lost], t)
         lost[newly_lost] = True
@@ -200,9 +141,9 @@ def simulate_beat_np(items_xy, p: NpParams, policy="order", priority=None, t0=0.
         cost = np.where(cand, _policy_cost(policy, x, y0, rx, ry, sx, sy, priority, p), np.inf)
         j = int(np.argmin(cost))
         xj, yj = float(x[j]), float(y0[j])
-        tau = intercept_time_scalar(rx, ry, xj, yj, p)
+        tau = intercept_time_scalar(rx, ry, xj, yj, v, law)
         d2 = math.hypot(sx - (xj - v * tau), sy - yj)
-        t = t + tau + p.pick_dwell + _move_time_scalar(d2, p) + p.place_dwell
+        t = t + tau + p.pick_dwell + move_duration_scalar(d2, law) + p.place_dwell
         rx, ry = sx, sy
         taken[j] = True
         picked[i] = j
@@ -219,8 +160,8 @@ def simulate_population_np(items_xy, p: NpParams, priorities, t0=0.0, robot_xy=N
     x0, y0 = items_xy[:, 0], items_xy[:, 1]
     npop, n = priorities.shape
     v = p.v
-    gap = np.maximum(x0 - p.x_max, 0.0)
-    entry = np.where(gap > 0, gap / v, 0.0) if v > 0 else np.where(gap > 0, np.inf, 0.0)
+    law = p.law
+    entry = entry_time(x0, v, p.x_max)
     taken = np.zeros((npop, n), bool)
     lost = np.zeros((npop, n), bool)
     t = np.full(npop, float(t0))
@@ -231,7 +172,7 @@ def simulate_population_np(items_xy, p: NpParams, priorities, t0=0.0, robot_xy=N
 
     def candidates(t):
         x = x0[None, :] - v * t[:, None]
-        ok = reachable(rx[:, None], ry[:, None], x, y0[None, :], p)
+        ok = reachable(rx[:, None], ry[:, None], x, y0[None, :], v, p.x_min, law)
         lost[:] |= ~(taken | lost) & ~ok
         return x, ~(taken | lost) & ok & ((x <= p.x_max) | (t[:, None] >= entry[None, :]))
 
@@ -247,10 +188,10 @@ def simulate_population_np(items_xy, p: NpParams, priorities, t0=0.0, robot_xy=N
         has = cand.any(axis=1)
         j = np.argmin(np.where(cand, prio, np.inf), axis=1)
         xj, yj = x[rows, j], y0[j]
-        tau = intercept_time(rx, ry, xj, yj, p)
+        tau = intercept_time(rx, ry, xj, yj, v, law)
         sx, sy = p.slots[i]
         d2 = np.sqrt((sx - (xj - v * tau)) ** 2 + (sy - yj) ** 2)
-        t_free = t + tau + p.pick_dwell + move_time(bow_length(d2, p), p) + p.place_dwell
+        t_free = t + tau + p.pick_dwell + move_duration(d2, law) + p.place_dwell
         t = np.where(has, t_free, t)
         rx, ry = np.where(has, sx, rx), np.where(has, sy, ry)
         taken[rows[has], j[has]] = True
@@ -328,7 +269,7 @@ def plan_beat(seed, items_xy, params, config: GAConfig | None = None, t0=0.0, ro
         seed: int or ``numpy.random.Generator``.
         items_xy: (N, 2) items at t = 0, mm.
         params: :class:`deltasort_jax.model.scene.Params` or :class:`NpParams`.
-        config: :class:`deltasort_jax.planners.ga.GAConfig` (the same fields as the JAX GA; None = defaults).
+        config: :class:`deltasort_jax.planners.ga.config.GAConfig` (the same fields as the JAX GA; None = defaults).
         vectorized: evaluate each generation's children in one NumPy call
             (:func:`simulate_population_np`) instead of one simulation per child.
     Returns:

@@ -7,33 +7,20 @@ in the benchmark). It follows the engine's semantics for single beats (every bea
 from t = 0 at ``start_xy_mm``, all items inside the workspace at the start, so the
 robot never waits for an arrival): at each slot, pending items that can no longer be
 met before ``x_min`` are lost, the policy's cost is taken over the remaining entered
-items at the decision time, the robot meets the chosen item (eq. 9, Newton steps as
-in :func:`deltasort_jax.model.motion.intercept_time`), dwells, carries it along a bow to
-the slot and dwells again.
+items at the decision time, the robot meets the chosen item (eq. 9, as many Newton
+steps as the engine takes), dwells, carries it along a bow to the slot and dwells
+again. The physics is the baselines' own (:mod:`.physics`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
+from .physics import MoveLaw, bow_length, intercept_time, move_duration, reachable, risk_f
+
 NUMPY_POLICIES = ("fs", "greedy_nc", "greedy")
-K_MT = 1.0 / math.pi + 0.5  # v(T_a) = k a_max T_a, eq. 17 integrated
-FOUR_MINUS_PI = 4.0 - math.pi
-NEWTON_STEPS = 6
-
-
-def _bow_length(d, h, r):
-    """eqs. 2-3: S = d + 2h - (4 - pi) min(R, d/2, h)."""
-    return d + 2.0 * h - FOUR_MINUS_PI * np.minimum(np.minimum(r, 0.5 * d), h)
-
-
-def _move_time(path, v_max, a_max, t_a):
-    """eq. 20 (re-derived): S/v_max + T_a, or 2 sqrt(S/(k a_max)) below v_max T_a."""
-    short = 2.0 * np.sqrt(np.maximum(path, 0.0) / (K_MT * a_max))
-    return np.where(path >= v_max * t_a, path / v_max + t_a, short)
 
 
 def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -> dict[str, np.ndarray]:
@@ -62,10 +49,8 @@ def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -
         "belt_speed_mm_s", "lam", "a_max_mm_s2", "v_max_mm_s", "h_mm", "corner_radius_mm",
         "pick_dwell_s", "place_dwell_s", "x_min_mm", "x_max_mm", "f_unit_mm", "f_offset")}
     v, h, r = c["belt_speed_mm_s"], c["h_mm"], c["corner_radius_mm"]
-    v_max, a_max = c["v_max_mm_s"], c["a_max_mm_s2"]
+    law = MoveLaw(h, r, c["v_max_mm_s"], c["a_max_mm_s2"])
     x_min, x_max = c["x_min_mm"], c["x_max_mm"]
-    t_a = v_max / (K_MT * a_max)
-    r_slope = np.minimum(r, h)
 
     x0 = layouts[..., 0]
     y0 = layouts[..., 1]
@@ -80,11 +65,7 @@ def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -
 
     for i in range(n):
         x = x0 - v * t[:, None]
-        # reachable iff the move to where the item crosses x_min is shorter than the
-        # time it needs to get there (eq. 9 with a strictly decreasing residual)
-        d_star = np.hypot(x_min - px[:, None], y0 - py[:, None])
-        t_star = _move_time(_bow_length(d_star, h, r), v_max, a_max, t_a)
-        ok = (x - x_min) > v * t_star
+        ok = reachable(px[:, None], py[:, None], x, y0, v, x_min, law)
         lost |= pending & ~ok
         pending &= ok
         cand = pending & (x <= x_max)
@@ -94,34 +75,18 @@ def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -
         else:  # eqs. 7-8, positions at the decision time
             d1 = np.hypot(x - px[:, None], y0 - py[:, None])
             d2 = np.hypot(x - slots[i, 0], y0 - slots[i, 1])
-            cost = _bow_length(d1, h, r) + _bow_length(d2, h, r)
+            cost = bow_length(d1, h, r) + bow_length(d2, h, r)
             if policy == "greedy":  # eqs. 11-12
-                rel = (x - x_min) / c["f_unit_mm"] + c["f_offset"]
-                f = np.where(x >= 0, 0.0, 1.0 / np.maximum(rel, c["f_offset"])).astype(dtype)
-                cost = cost - c["lam"] * f
+                cost = cost - c["lam"] * risk_f(x, x_min, c["f_unit_mm"], c["f_offset"])
         j = np.argmin(np.where(cand, cost, inf), axis=1)
         has = cand[rows, j]
 
         # eq. 9 by Newton's method from tau_0 = T(S(|A - P|))
         ax, ay = x[rows, j], y0[rows, j]
-        dy2 = (ay - py) ** 2
-        tau = np.zeros(b, dtype)
-        for step in range(NEWTON_STEPS + 1):
-            xp = ax - v * tau
-            d = np.sqrt((xp - px) ** 2 + dy2)
-            s = _bow_length(d, h, r)
-            g = _move_time(s, v_max, a_max, t_a)
-            if step == 0:
-                tau = g
-                continue
-            ds_dd = np.where(0.5 * d < r_slope, 1.0 - 0.5 * FOUR_MINUS_PI, 1.0).astype(dtype)
-            dt_ds = np.where(s >= v_max * t_a, 1.0 / v_max, 1.0 / np.sqrt(K_MT * a_max * np.maximum(s, 1e-12)))
-            dd_dtau = np.where(d > 0, -v * (xp - px) / np.where(d > 0, d, 1.0), 0.0)
-            tau = tau - (g - tau) / (dt_ds * ds_dd * dd_dtau - 1.0)
+        tau = intercept_time(px, py, ax, ay, v, law)
         pick_x = ax - v * tau
         d2 = np.hypot(slots[i, 0] - pick_x, slots[i, 1] - ay)
-        t_free = t + tau + c["pick_dwell_s"] + _move_time(_bow_length(d2, h, r), v_max, a_max, t_a) \
-            + c["place_dwell_s"]
+        t_free = t + tau + c["pick_dwell_s"] + move_duration(d2, law) + c["place_dwell_s"]
 
         t = np.where(has, t_free, t).astype(dtype)
         px = np.where(has, slots[i, 0], px).astype(dtype)

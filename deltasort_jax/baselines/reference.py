@@ -1,24 +1,26 @@
 """A plain NumPy/Python float64 reference simulator: event by event, slow, obvious.
 
-It is written independently of :mod:`deltasort_jax.engine.simulate`, ``policies`` and the
-interception/reachability code of ``motion``: only the closed forms of the model
-(MODEL.md) are re-implemented here, each in a few lines of plain Python floats.
-Where the engine takes shortcuts, this module does the obvious thing instead:
+It is written independently of :mod:`deltasort_jax.engine` and :mod:`deltasort_jax.model`:
+the closed forms of the model come from the baselines' own :mod:`.physics`, in plain
+Python floats. Where the engine takes shortcuts, this module does the obvious thing
+instead:
 
-* eq. 9 (interception) is solved with :func:`scipy.optimize.brentq` on
-  ``F(tau) = tau - T(S(|A(t + tau) - P|))`` to 1e-12 s, not by Newton steps;
+* eq. 9 (interception) is solved by bracketing
+  (:func:`deltasort_jax.baselines.physics.intercept_time_exact`, brentq on
+  ``F(tau) = tau - T(S(|A(t + tau) - P|))`` to 1e-12 s), not by Newton steps;
 * an item is reachable iff the solved pick point has ``x > x_min`` (the engine
   uses an equivalent closed-form test);
 * policies are loops over the items with a strict ``<`` (ties -> lowest index).
 
-Semantics (INTERFACES.md section 3, the engine's docstring): at each slot, with the
-robot free at time ``t`` at ``P``: (1) pending items (neither taken nor lost) that
-cannot be met before ``x_min`` are lost at ``min(t_cross, t)``; candidates are the
-reachable pending items already inside (``x <= x_max``); (2) without a candidate but
-with pending items, wait for the first pending item to enter and redo (1); (3) pick
-the candidate of least cost (positions at the decision time), meet it (eq. 9), dwell,
-carry it to the slot, dwell. A slot without candidate stays empty and the clock is
-unchanged. Pending items left at the end of a beat are lost at the beat's end.
+Semantics (docs/model.md, "Reachability and misses" and "Waiting"; the engine's
+docstring): at each slot, with the robot free at time ``t`` at ``P``: (1) pending
+items (neither taken nor lost) that cannot be met before ``x_min`` are lost at
+``min(t_cross, t)``; candidates are the reachable pending items already inside
+(``x <= x_max``); (2) without a candidate but with pending items, wait for the first
+pending item to enter and redo (1); (3) pick the candidate of least cost (positions
+at the decision time), meet it (eq. 9), dwell, carry it to the slot, dwell. A slot
+without candidate stays empty and the clock is unchanged. Pending items left at the
+end of a beat are lost at the beat's end.
 
 An item counts as entered when ``x0 - v t <= x_max`` *or* ``t`` has reached its entry
 time ``(x0 - x_max) / v``, so an item the robot waited for is inside at that instant
@@ -34,12 +36,19 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
+
+from .physics import (
+    MoveLaw,
+    bow_length_scalar,
+    cross_time,
+    entry_time,
+    intercept_time_exact,
+    move_time_scalar,
+    risk_f_scalar,
+)
 
 MODES = ("single", "continuous")
 POLICIES = ("fs", "greedy_nc", "greedy", "order")
-K_MT = 1.0 / math.pi + 0.5  # v(T_a) = K_MT * a_max * T_a (integral of eq. 17)
-INTERCEPT_XTOL_S = 1e-12
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,73 +88,18 @@ class RefParams:
                 kw[f.name] = float(arr)
         return cls(**kw)
 
-
-# ---------------------------------------------------------------------------------
-# closed forms (re-implemented): eqs. 2-3, 19-20 as fixed in MODEL.md
-# ---------------------------------------------------------------------------------
-def bow_length(d: float, h: float, r: float) -> float:
-    """S(d) = d + 2h - (4 - pi) R_eff, R_eff = min(R, d/2, h)."""
-    r_eff = min(r, d / 2.0, h)
-    return d + 2.0 * h - (4.0 - math.pi) * r_eff
-
-
-def move_time(path: float, v_max: float, a_max: float) -> float:
-    """T(S): S/v_max + T_a if v_max is reached, else 2 sqrt(S / (k a_max))."""
-    t_a = v_max / (K_MT * a_max)
-    if path >= v_max * t_a:
-        return path / v_max + t_a
-    return 2.0 * math.sqrt(path / (K_MT * a_max))
-
-
-def bow_move_time(a: tuple[float, float], b: tuple[float, float], p: RefParams) -> float:
-    """Duration of the bow move from a to b."""
-    d = math.hypot(b[0] - a[0], b[1] - a[1])
-    return move_time(bow_length(d, p.h_mm, p.corner_radius_mm), p.v_max_mm_s, p.a_max_mm_s2)
+    @property
+    def law(self) -> MoveLaw:
+        """h, R, v_max, a_max of every move."""
+        return MoveLaw(self.h_mm, self.corner_radius_mm, self.v_max_mm_s, self.a_max_mm_s2)
 
 
 def solve_intercept(robot_xy, item_xy, p: RefParams) -> float:
-    """eq. 9 by bracketing: tau with tau = T(S(|(x - v tau, y) - P|)), to 1e-12 s.
-
-    ``F(tau) = tau - T(S(d(tau)))`` is negative at 0 (every move climbs 2h > 0) and
-    increasing. Since ``|d'(tau)| <= v``, ``dS/dd <= 1`` and ``dT/dS`` is largest at the
-    shortest path 2h, ``T(S(d(tau)))`` is Lipschitz with ``L = v max(1/v_max,
-    1/sqrt(k a_max 2h))``, so the root lies in ``[g0 / (1 + L), g0 / (1 - L)]`` with
-    ``g0 = T(S(d(0)))``; the bracket is checked, and widened by doubling if ever needed.
-    The item moves on an unbounded belt here: whether the pick point lies in the
-    workspace is decided by the caller.
-    """
-    px, py = float(robot_xy[0]), float(robot_xy[1])
-    x, y = float(item_xy[0]), float(item_xy[1])
-    v, h, r = p.belt_speed_mm_s, p.h_mm, p.corner_radius_mm
-    v_max, a_max = p.v_max_mm_s, p.a_max_mm_s2
-    dy2 = (y - py) ** 2
-
-    def f(tau: float) -> float:
-        d = math.sqrt((x - v * tau - px) ** 2 + dy2)
-        return tau - move_time(bow_length(d, h, r), v_max, a_max)
-
-    g0 = -f(0.0)
-    if v == 0.0:
-        return g0
-    lip = v * max(1.0 / v_max, 1.0 / math.sqrt(K_MT * a_max * 2.0 * h))
-    lo, hi = g0 / (1.0 + lip), (g0 / (1.0 - lip) if lip < 1.0 else 2.0 * g0)
-    lo, hi = lo * (1.0 - 1e-9), hi * (1.0 + 1e-9)
-    if f(lo) > 0.0:  # pragma: no cover - the bound above makes this impossible
-        lo = 0.0
-    for _ in range(200):
-        if f(hi) >= 0.0:
-            break
-        lo, hi = hi, 2.0 * hi
-    else:  # pragma: no cover - only for belt speeds outside the validated range
-        raise ValueError(f"eq. 9 has no solution at belt_speed_mm_s = {v}")
-    return brentq(f, lo, hi, xtol=INTERCEPT_XTOL_S, rtol=4 * np.finfo(float).eps, maxiter=500)
-
-
-def risk_f(x: float, p: RefParams) -> float:
-    """eq. 12 in f units: 0 for x >= 0, else 1 / ((x - x_min)/unit + offset)."""
-    if x >= 0.0:
-        return 0.0
-    return 1.0 / ((x - p.x_min_mm) / p.f_unit_mm + p.f_offset)
+    """eq. 9 to 1e-12 s for a robot at ``robot_xy`` and an item at ``item_xy`` (at the
+    decision time), on an unbounded belt
+    (:func:`deltasort_jax.baselines.physics.intercept_time_exact`)."""
+    return intercept_time_exact(float(robot_xy[0]), float(robot_xy[1]), float(item_xy[0]), float(item_xy[1]),
+                                p.belt_speed_mm_s, p.law)
 
 
 # ---------------------------------------------------------------------------------
@@ -240,18 +194,13 @@ def simulate_beat_reference(
     def x_at(j: int, t: float) -> float:
         return x0[j] - v * t
 
-    def t_cross(j: int) -> float:
-        return (x0[j] - p.x_min_mm) / v if v > 0 else math.inf
-
-    def t_entry(j: int) -> float:
-        if x0[j] <= p.x_max_mm:
-            return 0.0
-        return (x0[j] - p.x_max_mm) / v if v > 0 else math.inf
+    t_cross = cross_time(items[:, 0], v, p.x_min_mm).tolist()
+    t_entry = entry_time(items[:, 0], v, p.x_max_mm).tolist()
 
     def entered(j: int, t: float) -> bool:
         # x(t) <= x_max; the second test keeps an item that we waited for "entered"
         # at its entry time whatever the rounding of x0 - v * t.
-        return x_at(j, t) <= p.x_max_mm or t >= t_entry(j)
+        return x_at(j, t) <= p.x_max_mm or t >= t_entry[j]
 
     taken = [False] * n
     lost = [False] * n
@@ -279,7 +228,7 @@ def simulate_beat_reference(
                     cands[j] = tau
             else:
                 lost[j] = True
-                lost_t[j] = min(t_cross(j), t_dec)
+                lost_t[j] = min(t_cross[j], t_dec)
         return cands
 
     for i, slot in enumerate(p.slots_mm):
@@ -287,7 +236,7 @@ def simulate_beat_reference(
         cands = scan(t_dec)
         pending = [j for j in range(n) if not (taken[j] or lost[j])]
         if not cands and pending:
-            first = min(t_entry(j) for j in pending)
+            first = min(t_entry[j] for j in pending)
             if math.isfinite(first):
                 t_dec = max(t, first)
                 cands = scan(t_dec)
@@ -304,11 +253,11 @@ def simulate_beat_reference(
             else:
                 d1 = math.hypot(xj - robot[0], yj - robot[1])
                 d2 = math.hypot(xj - slot[0], yj - slot[1])
-                cost = bow_length(d1, p.h_mm, p.corner_radius_mm) + bow_length(
+                cost = bow_length_scalar(d1, p.h_mm, p.corner_radius_mm) + bow_length_scalar(
                     d2, p.h_mm, p.corner_radius_mm
                 )
                 if policy == "greedy":
-                    cost -= p.lam * risk_f(xj, p)  # eq. 11
+                    cost -= p.lam * risk_f_scalar(xj, p.x_min_mm, p.f_unit_mm, p.f_offset)  # eq. 11
             if cost < best_cost:
                 best, best_cost = j, cost
         j = best
@@ -317,9 +266,9 @@ def simulate_beat_reference(
         pick = (x_at(j, t_pick), y0[j])
         d1 = math.hypot(pick[0] - robot[0], pick[1] - robot[1])
         d2 = math.hypot(slot[0] - pick[0], slot[1] - pick[1])
-        s1 = bow_length(d1, p.h_mm, p.corner_radius_mm)
-        s2 = bow_length(d2, p.h_mm, p.corner_radius_mm)
-        t_place = t_pick + p.pick_dwell_s + move_time(s2, p.v_max_mm_s, p.a_max_mm_s2)
+        s1 = bow_length_scalar(d1, p.h_mm, p.corner_radius_mm)
+        s2 = bow_length_scalar(d2, p.h_mm, p.corner_radius_mm)
+        t_place = t_pick + p.pick_dwell_s + move_time_scalar(s2, p.v_max_mm_s, p.a_max_mm_s2)
         out["item"][i] = j
         out["t_start"][i] = t_dec
         out["t_pick"][i] = t_pick

@@ -102,13 +102,15 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_figures(args) -> int:
-    from ..report import figures
+    from ..report import figures as render
+    from ..studies import figures
     summary = figures.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                           scene=args.scene, beats=_positive("beats", args.beats, 2),
                           ga_beats=_positive("ga-beats", args.ga_beats))
+    written = render.plot_all(args.out)
     if not args.json:
-        print("\n".join(str(Path(args.out) / "figures" / f) for f in summary["files"]))
-    return _finish(args, figures, summary)
+        print("\n".join(str(Path(args.out) / "figures" / f) for f in written))
+    return _finish(args, render, summary)
 
 
 def register(sub) -> None:
@@ -153,9 +155,10 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("figures", help="write the figures (Figs. 4, 6-9 analogues, lambda, matching speed, GA)",
-                       description="Writes out/figures/*.png from the CSVs in --out where present "
-                                   "(table3.csv, lambda_grid.csv, matching_speed.csv, bounds_ga_history.csv), "
-                                   "computing the rest with the simulator.")
+                       description="Computes the figures' data with the simulator where no study wrote "
+                                   "them (figures_*.csv, figures_summary.json), then draws out/figures/*.png "
+                                   "from them and from the CSVs in --out where present (table3.csv, "
+                                   "lambda_grid.csv, matching_speed.csv, bounds_ga_history.csv, bounds.csv).")
     _common(p)
     p.add_argument("--beats", type=int, default=None, help="beats per speed for Fig. 9 without table3.csv "
                                                            "(default 100; quick 16)")

@@ -3,25 +3,38 @@
 from __future__ import annotations
 
 import argparse
-import functools
+import dataclasses
 import json
 import sys
 import time
 
+import jax
 import numpy as np
 
-from ..engine.policies import check_policy
+from ..engine.events import events_frame, read_plan_csv, write_events_csv
+from ..engine.policies import POLICIES, check_policy
+from ..engine.simulate import MODES, check_layout, simulate_run_jit
+from ..model.layouts import random_beats, read_layout_csv
 from ..model.scene import ORDERS, load_scene, make_params
+from ..planners import PLANNERS, configure, get_planner, plan_run
+from ..studies.bench import BENCH_PLANNERS, BENCH_POLICIES, run_bench
 
-SIM_POLICIES = ("fs", "greedy_nc", "greedy", "order", "ga")
+# command-line options that set fields of a planner's config (where the planner has them)
+PLANNER_OPTIONS = ("pop_size", "generations")
+
+
+def sim_runners() -> tuple[str, ...]:
+    """What ``simulate --policy`` accepts: every registered policy and planner."""
+    return tuple(POLICIES) + tuple(PLANNERS)
 
 
 def add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", default=None, help="TOML scene file or preset name (default: paper)")
 
 
-def add_run_args(p: argparse.ArgumentParser, policies=SIM_POLICIES) -> None:
+def add_run_args(p: argparse.ArgumentParser, policies=None) -> None:
     add_scene_args(p)
+    policies = sim_runners() if policies is None else policies
     p.add_argument("--policy", default="greedy", help=f"one of {', '.join(policies)}")
     p.add_argument("--order", default="bottom_to_top", help=f"placement order: {', '.join(ORDERS)}")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
@@ -43,33 +56,25 @@ def cmd_scene(args) -> int:
 
 
 # ---------------------------------------------------------------------------------
-def _ga_config(args):
-    from ..planners.ga import GAConfig
-
-    kw = {}
-    if getattr(args, "pop_size", None) is not None:
-        kw["pop_size"] = args.pop_size
-    if getattr(args, "generations", None) is not None:
-        kw["generations"] = args.generations
-    return GAConfig(**kw)
+def planner_config(name: str, args):
+    """The config of planner ``name`` with the command-line options it has
+    (:data:`PLANNER_OPTIONS`) set where given."""
+    planner = get_planner(name)
+    fields = {f.name for f in dataclasses.fields(planner.config_type)}
+    return configure(planner, **{k: getattr(args, k, None) for k in PLANNER_OPTIONS if k in fields})
 
 
 def run_simulation(scene, layout, policy, order, speed, lam, mode, seed=0, priority=None,
-                   ga_config=None, dtype=np.float64):
-    """Simulate one layout (K, N, 2) with a policy; returns the numpy BeatResult.
+                   planner_config=None, dtype=np.float64):
+    """Simulate one layout (K, N, 2) with a policy or planner; returns the numpy BeatResult.
 
-    ``policy="ga"`` plans every beat with the GA first and replays the plans with the
-    ``order`` policy (the GA's reported beat times equal the replay's).
+    A planner (``ga``) plans every beat first (key ``PRNGKey(seed)``) and the plans are
+    replayed with the ``order`` policy (the planner's reported beat times equal the
+    replay's).
     """
-    import jax
-
-    from ..engine.simulate import simulate_run_jit
-
     params = make_params(scene, order, speed, lam, dtype=dtype)
-    if policy == "ga":
-        from ..planners.ga import plan_run
-
-        res = plan_run(jax.random.PRNGKey(seed), layout, params, ga_config, mode=mode)
+    if policy in PLANNERS:
+        res = plan_run(policy, jax.random.PRNGKey(seed), layout, params, planner_config, mode=mode)
         priority = np.asarray(res.priority)
         policy = "order"
     if policy == "order" and priority is None:
@@ -79,23 +84,17 @@ def run_simulation(scene, layout, policy, order, speed, lam, mode, seed=0, prior
 
 
 def cmd_simulate(args) -> int:
-    import jax
-
-    from ..engine.events import events_frame, read_plan_csv, write_events_csv
-    from ..engine.simulate import MODES, check_layout
-    from ..model.layouts import random_beats, read_layout_csv
-
     if args.x64:
         jax.config.update("jax_enable_x64", True)
     scene = load_scene(args.scene)
-    check_policy(args.policy, SIM_POLICIES)
+    check_policy(args.policy, sim_runners())
     if args.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {args.mode!r}")
     if args.beats is not None and args.beats < 1:
         raise ValueError(f"beats must be >= 1, got {args.beats}")
     speed = scene.belt_speed_mm_s if args.speed is None else args.speed
     make_params(scene, args.order, speed, args.lam)  # validate before any compilation
-    ga_config = _ga_config(args) if args.policy == "ga" else None
+    config = planner_config(args.policy, args) if args.policy in PLANNERS else None
     if args.layout:
         layout = read_layout_csv(args.layout, scene)
         if args.beats is not None:
@@ -113,7 +112,7 @@ def cmd_simulate(args) -> int:
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
     t0 = time.perf_counter()
     res = run_simulation(scene, layout, args.policy, args.order, speed, args.lam, args.mode,
-                         args.seed, priority, ga_config, dtype)
+                         args.seed, priority, config, dtype)
     wall = time.perf_counter() - t0
     if args.events:
         write_events_csv(args.events, events_frame(res, args.policy, args.order))
@@ -137,101 +136,13 @@ def cmd_simulate(args) -> int:
 
 
 # ---------------------------------------------------------------------------------
-@functools.cache
-def single_beat_fn(policy: str):
-    """Per-beat function (items (N,2), params) -> beat time, for batch_apply."""
-    from ..engine.simulate import simulate_beat
-
-    def fn(items_xy, params):
-        return simulate_beat(items_xy, params, policy).beat_time_s
-
-    return fn
-
-
-def _time_it(fn, repeats):
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0, repeats=3,
-                 chunk_size=8192, numpy_batch=None):
-    """Benchmark one policy on ``batch`` single beats; returns the bench JSON dict."""
-    import jax
-    import jax.numpy as jnp
-
-    from ..baselines.numpy_batch import simulate_single_beats_numpy
-    from ..engine.simulate import beat_step, simulate_beat
-    from ..model.layouts import random_beats
-    from ..runtime.parallel import batch_apply, get_devices
-
-    params = make_params(scene, order, speed, dtype=np.float32)
-    layouts = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, batch, dtype=jnp.float32))
-    fn = single_beat_fn(policy)
-    n_all = len(get_devices())
-    out = {"policy": policy, "order": order, "belt_speed_mm_s": speed, "batch": batch,
-           "devices": n_all, "platform": jax.devices()[0].platform, "dtype": "float32"}
-    for label, ndev in (("1device", 1), ("all", n_all)):
-        t0 = time.perf_counter()
-        res = batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=ndev)
-        compile_s = time.perf_counter() - t0
-        wall = _time_it(lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size,
-                                                    devices=nd), repeats)
-        suffix = "" if label == "all" else "_1device"
-        out[f"compile_s{suffix}"] = round(compile_s - wall, 4)
-        out[f"beats_per_s{suffix}"] = batch / wall
-        out[f"seconds_per_beat{suffix}"] = wall / batch
-    out["mean_beat_time_s"] = float(np.mean(res))
-    # NumPy batch-vectorized implementation of the same policy, same layouts and dtype
-    nb = batch if numpy_batch is None else min(batch, numpy_batch)
-    np_params = make_params(scene, order, speed, dtype=np.float32)
-    t_np = _time_it(lambda: simulate_single_beats_numpy(layouts[:nb], np_params, policy), 1)
-    ref = simulate_single_beats_numpy(layouts[:nb], np_params, policy)
-    out["numpy_batch"] = nb
-    out["numpy_beats_per_s"] = nb / t_np
-    out["numpy_mean_beat_time_s"] = float(np.mean(ref["beat_time_s"]))
-    out["ratio"] = out["beats_per_s"] / out["numpy_beats_per_s"]
-    out["ratio_1device"] = out["beats_per_s_1device"] / out["numpy_beats_per_s"]
-    # latency of planning one step / one beat (batch 1), after compilation
-    one = jax.jit(lambda xy, p: simulate_beat(xy, p, policy).beat_time_s)
-    one(layouts[0], params).block_until_ready()
-    beat_lat = _time_it(lambda: one(layouts[0], params).block_until_ready(), 20)
-    from ..engine.simulate import beat_tables, initial_carry
-
-    n = scene.items_per_beat
-    robot = jnp.asarray(params.start_xy_mm)
-    carry = initial_carry(n, n, 0.0, robot)
-    x0, y0 = jnp.asarray(layouts[0, :, 0]), jnp.asarray(layouts[0, :, 1])
-    tables = beat_tables(x0, y0, params, robot, tabulate=False)  # one plan, as simulate_beat does
-    step = jax.jit(lambda c, s, p: beat_step(c, (s, None), x0=x0, y0=y0, priority=jnp.arange(n),
-                                             params=p, policy=policy, tables=tables)[1].t_place)
-    step(carry, params.slots_mm[0], params).block_until_ready()
-    step_lat = _time_it(lambda: step(carry, params.slots_mm[0], params).block_until_ready(), 50)
-    out["single_beat_latency_s"] = beat_lat
-    out["single_step_latency_s"] = step_lat
-    out["paper_step_latency_s"] = 0.1026 / 60
-    out["cycle_budget_s"] = 60 / 140
-    return out
-
-
 def cmd_bench(args) -> int:
     scene = load_scene(args.scene)
-    check_policy(args.policy, ("fs", "greedy_nc", "greedy", "ga"))
-    if args.batch < 1:
-        raise ValueError(f"batch must be >= 1, got {args.batch}")
-    speed = scene.belt_speed_mm_s if args.speed is None else args.speed
-    make_params(scene, args.order, speed)
-    if args.policy == "ga":
-        from ..planners.ga import bench_ga
-
-        out = bench_ga(scene, args.batch, _ga_config(args), seed=args.seed, order=args.order,
-                       speed=speed, numpy_beats=args.numpy_beats)
-    else:
-        out = bench_policy(scene, args.policy, args.batch, args.order, speed, args.seed,
-                           repeats=args.repeats, numpy_batch=args.numpy_batch)
+    config = configure(args.policy, pop_size=args.pop_size, generations=args.generations) \
+        if args.policy in PLANNERS else None
+    out = run_bench(scene, args.policy, args.batch, order=args.order, speed=args.speed, seed=args.seed,
+                    repeats=args.repeats, numpy_batch=args.numpy_batch, numpy_beats=args.numpy_beats,
+                    ga_config=config)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
@@ -263,7 +174,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("bench", help="benchmark a policy on a batch of single beats (JSON)")
-    add_run_args(p, ("fs", "greedy_nc", "greedy", "ga"))
+    add_run_args(p, BENCH_POLICIES + BENCH_PLANNERS)
     p.add_argument("--batch", type=int, default=4096, help="beats in the batch")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best is reported)")
     p.add_argument("--numpy-batch", type=int, default=None,

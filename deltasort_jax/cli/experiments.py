@@ -14,12 +14,21 @@ N CPU cores as JAX devices.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
-from ..studies.tables import (
+from ..model.scene import load_scene
+from ..planners.ga import GAConfig
+from ..report.render import write_report
+from ..runtime.sweeps import check_seed, maybe_init_distributed
+from ..studies import reproduce as reproduce_study
+from ..studies.context import Context, check_count, check_speeds
+from ..studies.matching_speed import run_matching_speed
+from ..studies.paper import (
     MATCHING_STRATEGIES,
     TABLE2_EXTRA,
     TABLE2_STRATEGIES,
@@ -28,6 +37,11 @@ from ..studies.tables import (
     TABLE4_SPEEDS,
     TABLE4_STRATEGIES,
 )
+from ..studies.sizes import CHUNKS, GA, SIZES, profile
+from ..studies.strategies import check_strategies
+from ..studies.table2 import run_table2
+from ..studies.table3 import run_table3
+from ..studies.table4 import run_table4
 
 DEFAULT_OUT = "results"
 
@@ -65,19 +79,13 @@ def _strategies(text: list[str] | None, default):
 
 
 def make_context(args, quick: bool = False):
-    """Validate the common options and build a :class:`deltasort_jax.studies.tables.Context`."""
-    from ..model.scene import load_scene
-    from ..runtime.sweeps import check_seed
-    from ..studies.tables import Context
-
+    """Validate the common options and build a :class:`deltasort_jax.studies.context.Context`."""
     scene = load_scene(args.scene)
     check_seed(args.seed)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out must be a folder, got the file {out}")
-    kw = {}
-    if quick:
-        kw.update(chunk_single=256, chunk_continuous=32, chunk_ga=2)
+    kw = dict(CHUNKS[profile(quick)])
     if args.chunk_size is not None:
         if args.chunk_size < 1:
             raise ValueError(f"chunk-size must be >= 1, got {args.chunk_size}")
@@ -89,10 +97,6 @@ def make_context(args, quick: bool = False):
 
 def start_jax(args) -> None:
     """Distributed init (if asked), the on-disk compilation cache, the output folder."""
-    import jax
-
-    from ..runtime.sweeps import maybe_init_distributed
-
     maybe_init_distributed()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,16 +110,8 @@ def start_jax(args) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-def ga_config_from(args, quick: bool = False):
-    from ..studies.tables import ga_available
-
-    if not ga_available():
-        return None
-    from ..planners.ga import GAConfig
-
-    kw = {}
-    if quick:
-        kw.update(QUICK_GA)
+def ga_config_from(args, quick: bool = False) -> GAConfig:
+    kw = dict(GA[profile(quick)])
     if getattr(args, "pop_size", None) is not None:
         kw["pop_size"] = args.pop_size
     if getattr(args, "generations", None) is not None:
@@ -124,8 +120,6 @@ def ga_config_from(args, quick: bool = False):
 
 
 def _done(name: str, out: Path, files: list[str], t0: float) -> None:
-    import sys
-
     print(f"{name}: wrote {', '.join(str(out / f) for f in files)} in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
 
@@ -134,14 +128,11 @@ def _done(name: str, out: Path, files: list[str], t0: float) -> None:
 # the four experiments
 # ---------------------------------------------------------------------------------
 def validate_table2(args, ctx):
-    from ..engine.policies import STRATEGIES
-    from ..studies.tables import check_count, check_speeds, check_strategies
-
     check_count("beats", args.beats, 2, 10_000_000)
     check_count("protocol-beats", args.protocol_beats, 1, args.beats)
     check_count("ges-beats", args.ges_beats, 0, args.beats)
     check_speeds([args.speed], ctx.scene, "speed")
-    check_strategies(_strategies(args.strategies, ()) or ("FS1",), tuple(STRATEGIES))
+    check_strategies(_strategies(args.strategies, ()) or ("FS1",))
 
 
 def cmd_table2(args) -> int:
@@ -150,8 +141,6 @@ def cmd_table2(args) -> int:
     validate_table2(args, ctx)
     ga = ga_config_from(args)
     start_jax(args)
-    from ..studies.tables import run_table2
-
     run_table2(ctx, seed=args.seed, beats=args.beats, protocol_beats=args.protocol_beats,
                ges_beats=args.ges_beats, speed=args.speed,
                strategies=_strategies(args.strategies, TABLE2_STRATEGIES + TABLE2_EXTRA), ga_config=ga)
@@ -160,11 +149,9 @@ def cmd_table2(args) -> int:
 
 
 def validate_table3(args, ctx):
-    from ..studies.tables import check_count, check_speeds, check_strategies, policy_strategies
-
     check_count("beats", args.beats, 2, 10_000_000)
     check_speeds(args.speeds, ctx.scene)
-    check_strategies(_strategies(args.strategies, TABLE3_STRATEGIES), policy_strategies())
+    check_strategies(_strategies(args.strategies, TABLE3_STRATEGIES), planners=False)
 
 
 def cmd_table3(args) -> int:
@@ -172,8 +159,6 @@ def cmd_table3(args) -> int:
     ctx = make_context(args)
     validate_table3(args, ctx)
     start_jax(args)
-    from ..studies.tables import run_table3
-
     run_table3(ctx, seed=args.seed, beats=args.beats, speeds=args.speeds,
                strategies=_strategies(args.strategies, TABLE3_STRATEGIES))
     _done("table3", ctx.out_dir, ["table3.csv", "table3_trend.csv"], t0)
@@ -181,12 +166,10 @@ def cmd_table3(args) -> int:
 
 
 def validate_table4(args, ctx):
-    from ..studies.tables import check_count, check_speeds, check_strategies, policy_strategies
-
     check_count("seeds", args.seeds, 1, 10_000_000)
     check_count("beats", args.beats, 1, 100_000)
     check_speeds(args.speeds, ctx.scene)
-    check_strategies(_strategies(args.strategies, TABLE4_STRATEGIES), policy_strategies())
+    check_strategies(_strategies(args.strategies, TABLE4_STRATEGIES), planners=False)
 
 
 def cmd_table4(args) -> int:
@@ -194,8 +177,6 @@ def cmd_table4(args) -> int:
     ctx = make_context(args)
     validate_table4(args, ctx)
     start_jax(args)
-    from ..studies.tables import run_table4
-
     run_table4(ctx, seed=args.seed, seeds=args.seeds, beats=args.beats, speeds=args.speeds,
                strategies=_strategies(args.strategies, TABLE4_STRATEGIES))
     _done("table4", ctx.out_dir, ["table4.csv", "table4_runs.csv"], t0)
@@ -203,8 +184,6 @@ def cmd_table4(args) -> int:
 
 
 def validate_matching(args, ctx):
-    from ..studies.tables import check_count, check_speeds, check_strategies, policy_strategies
-
     check_count("seeds", args.seeds, 1, 10_000_000)
     check_count("beats", args.beats, 1, 100_000)
     check_count("iters", args.iters, 1, 60)
@@ -215,7 +194,7 @@ def validate_matching(args, ctx):
         raise ValueError(f"bracket must satisfy LO < HI, got {lo} >= {hi}")
     if not (np.isfinite(args.grid_step) and 0 < args.grid_step <= hi - lo):
         raise ValueError(f"grid-step must be in (0, {hi - lo}] mm/s, got {args.grid_step}")
-    check_strategies(_strategies(args.strategies, MATCHING_STRATEGIES), policy_strategies())
+    check_strategies(_strategies(args.strategies, MATCHING_STRATEGIES), planners=False)
 
 
 def cmd_matching_speed(args) -> int:
@@ -223,8 +202,6 @@ def cmd_matching_speed(args) -> int:
     ctx = make_context(args)
     validate_matching(args, ctx)
     start_jax(args)
-    from ..studies.tables import run_matching_speed
-
     run_matching_speed(ctx, seed=args.seed, seeds=args.seeds, beats=args.beats, bracket=tuple(args.bracket),
                        iters=args.iters, grid_seeds=args.grid_seeds, grid_step=args.grid_step,
                        bt_beats=args.bt_beats, strategies=_strategies(args.strategies, MATCHING_STRATEGIES))
@@ -236,52 +213,30 @@ def cmd_matching_speed(args) -> int:
 # ---------------------------------------------------------------------------------
 # reproduce
 # ---------------------------------------------------------------------------------
-# sample sizes of the three pipelines (full: the paper's protocol with statistics)
-FULL = {
-    "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 1000},
-    "table3": {"beats": 1000},
-    "table4": {"seeds": 200, "beats": 50},
-    "matching_speed": {"seeds": 200, "beats": 50, "iters": 10, "grid_seeds": 16, "grid_step": 0.1,
-                       "bt_beats": 1000},
-}
-QUICK = {
-    "table2": {"beats": 128, "protocol_beats": 10, "ges_beats": 4},
-    "table3": {"beats": 128},
-    "table4": {"seeds": 16, "beats": 50},
-    "matching_speed": {"seeds": 16, "beats": 50, "iters": 8, "grid_seeds": 4, "grid_step": 0.5,
-                       "bt_beats": 128},
-}
-# a hidden, still smaller pipeline for the test suite
-TINY = {
-    "table2": {"beats": 12, "protocol_beats": 10, "ges_beats": 2},
-    "table3": {"beats": 8},
-    "table4": {"seeds": 4, "beats": 6},
-    "matching_speed": {"seeds": 4, "beats": 6, "iters": 4, "grid_seeds": 2, "grid_step": 2.0,
-                       "bt_beats": 12},
-}
-# the GA of --quick: fewer generations (its compile time does not depend on them)
-QUICK_GA = {"pop_size": 20, "generations": 20, "unroll": 1}
-TINY_GA = {"pop_size": 6, "generations": 2}
-STEPS = ("table2", "table3", "table4", "matching-speed", "lambda_search", "bounds", "calibration", "figures")
-
-
 def cmd_reproduce(args) -> int:
-    from ..report.render import reproduce
-
-    ctx = make_context(args, quick=args.quick or args.tiny)
-    steps = STEPS if args.steps is None else tuple(_strategies([args.steps], ()))
+    ctx = make_context(args, quick=args.quick)
+    steps = reproduce_study.STUDY_NAMES if args.steps is None else tuple(_strategies([args.steps], ()))
     for s in steps:
-        if s not in STEPS:
-            raise ValueError(f"steps must be among {', '.join(STEPS)}, got {s!r}")
+        if s not in reproduce_study.STUDY_NAMES:
+            raise ValueError(f"steps must be among {', '.join(reproduce_study.STUDY_NAMES)}, got {s!r}")
     ga = ga_config_from(args, quick=args.quick)
-    if ga is not None and args.tiny:
-        from ..planners.ga import GAConfig
-
-        ga = GAConfig(**{**TINY_GA, "unroll": 1})
     start_jax(args)
-    sizes = TINY if args.tiny else QUICK if args.quick else FULL
-    return reproduce(ctx, seed=args.seed, quick=args.quick or args.tiny, sizes=sizes, ga_config=ga,
-                     steps=steps, command=reproduce_command(args))
+    t0 = time.perf_counter()
+    manifest = reproduce_study.run(ctx, seed=args.seed, profile=profile(args.quick), ga_config=ga, steps=steps,
+                                   command=reproduce_command(args))
+    write_report(ctx.out_dir, ctx.scene)
+    print(f"reproduce: wrote {ctx.out_dir / 'REPORT.md'} and {ctx.out_dir / 'manifest.json'} "
+          f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    return 0 if manifest["ok"] else 1
+
+
+def cmd_report(args) -> int:
+    out = Path(args.out)
+    if not out.is_dir():
+        raise ValueError(f"out must be a results folder, got {out} ({'a file' if out.exists() else 'missing'})")
+    path = write_report(out, None if args.scene is None else load_scene(args.scene))
+    print(f"report: wrote {path}", file=sys.stderr)
+    return 0
 
 
 def reproduce_command(args) -> str:
@@ -289,8 +244,6 @@ def reproduce_command(args) -> str:
     parts = ["deltasort", "reproduce"]
     if args.quick:
         parts.append("--quick")
-    if args.tiny:
-        parts.append("--tiny")
     parts += ["--seed", str(args.seed), "--out", str(args.out)]
     if args.scene:
         parts += ["--scene", str(args.scene)]
@@ -315,9 +268,10 @@ def register(sub) -> None:
     add_common(p)
     p.add_argument("--beats", type=int, default=1000, help="single beats for the statistics (default 1000)")
     p.add_argument("--protocol-beats", type=int, default=10, help="beats of the paper's protocol (default 10)")
-    p.add_argument("--ges-beats", type=int, default=FULL["table2"]["ges_beats"],
+    p.add_argument("--ges-beats", type=int, default=SIZES["full"]["table2"]["ges_beats"],
                    help="beats planned by the GA per GES strategy (the first of the sample; default "
-                        f"{FULL['table2']['ges_beats']}; the GA takes ~0.11 s per beat batched on 2 idle CPU cores)")
+                        f"{SIZES['full']['table2']['ges_beats']}; the GA takes ~0.11 s per beat batched on 2 idle "
+                        "CPU cores)")
     p.add_argument("--speed", type=float, default=7.0, help="belt speed, mm/s (default 7)")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(TABLE2_STRATEGIES + TABLE2_EXTRA)})")
@@ -379,7 +333,16 @@ def register(sub) -> None:
     add_common(p)
     p.add_argument("--quick", action="store_true",
                    help="small samples (128 beats, 16 streams, GA pop 20 x 20 generations)")
-    p.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # test suite only
-    p.add_argument("--steps", default=None, help=argparse.SUPPRESS)  # test suite only
+    p.add_argument("--steps", default=None,
+                   help="comma-separated studies to run (default all: "
+                        f"{','.join(reproduce_study.STUDY_NAMES)}); the report renders what is in --out")
     add_ga(p)
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("report", help="render REPORT.md and the figures from a results folder",
+                       description="Render REPORT.md and figures/*.png from the CSV/JSON files that the "
+                                   "studies wrote into --out (nothing is recomputed).")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"results folder (default {DEFAULT_OUT}/)")
+    p.add_argument("--scene", default=None,
+                   help="TOML scene file or preset name (default: the scene in --out/manifest.json)")
+    p.set_defaults(func=cmd_report)

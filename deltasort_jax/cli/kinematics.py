@@ -18,11 +18,10 @@ import time
 
 import numpy as np
 
+from ..engine.policies import check_policy, standalone_policies
 from ..model.scene import ORDERS, check_order, load_scene
 from ..robot.trajectory import MODES
 from .core import add_scene_args
-
-REPORT_POLICIES = ("fs", "greedy_nc", "greedy")
 
 
 def _x64(args) -> None:
@@ -166,7 +165,6 @@ def _plot_workspace(scene, grid, cond_singular, path) -> None:
 
 # ---------------------------------------------------------------------------------
 def cmd_joint_report(args) -> int:
-    from ..engine.policies import check_policy
     from ..robot.trajectory import (
         events_peaks,
         limit_report,
@@ -189,7 +187,7 @@ def cmd_joint_report(args) -> int:
                                     moves.kind, scene, top=args.top)
         head = {"source": "events", "events": str(args.events), "mode": args.mode}
     else:
-        check_policy(args.policy, REPORT_POLICIES)
+        check_policy(args.policy, standalone_policies())
         check_order(args.order)
         if args.beats < 1:
             raise ValueError(f"beats must be >= 1, got {args.beats}")
@@ -248,7 +246,7 @@ def register(sub) -> None:
     p.add_argument("--events", default=None, help="report on this event log (else on random single beats)")
     p.add_argument("--mode", default="single", help="mode of --events: single or continuous")
     p.add_argument("--beats", type=int, default=1000, help="random single beats (default 1000)")
-    p.add_argument("--policy", default="greedy", help=f"one of {', '.join(REPORT_POLICIES)}")
+    p.add_argument("--policy", default="greedy", help=f"one of {', '.join(standalone_policies())}")
     p.add_argument("--order", default="bottom_to_top", help=f"placement order: {', '.join(ORDERS)}")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random beats")

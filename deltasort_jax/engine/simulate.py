@@ -30,9 +30,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model.motion import bow_path_length, intercept_time, meet_deadline, move_duration, reachable
+from ..model.motion import (
+    bow_path_length,
+    cross_time,
+    entry_time,
+    intercept_time,
+    meet_deadline,
+    move_duration,
+    reachable,
+)
 from ..model.scene import Params
-from .policies import INDEXED_COSTS, POLICIES, StepView
+from .policies import StepView, get_policy
 
 MODES = ("single", "continuous")
 _LANES = 16  # the item axis is padded to a multiple of this
@@ -104,19 +112,6 @@ class BeatResult(NamedTuple):
     robot_xy: Any
 
 
-def _entry_time(x0, params):
-    """When an item at x0 (at t = 0) crosses x_max; 0 if already inside."""
-    v = params.belt_speed_mm_s
-    gap = jnp.maximum(x0 - params.x_max_mm, 0.0)
-    return jnp.where(gap > 0, gap / jnp.where(v > 0, v, 1.0) + jnp.where(v > 0, 0.0, jnp.inf), 0.0)
-
-
-def _cross_time(x0, params):
-    """When an item at x0 (at t = 0) crosses x_min (inf for a static belt)."""
-    v = params.belt_speed_mm_s
-    return jnp.where(v > 0, (x0 - params.x_min_mm) / jnp.where(v > 0, v, 1.0), jnp.inf)
-
-
 class BeatTables(NamedTuple):
     """What a beat's steps look up instead of recomputing (N items, M slots).
 
@@ -150,7 +145,7 @@ def beat_tables(x0, y0, params: Params, robot_xy, tabulate: bool = True) -> Beat
     if tabulate:
         sources = jnp.concatenate([jnp.asarray(robot_xy, x0.dtype)[None, :], params.slots_mm.astype(x0.dtype)])
         deadline = meet_deadline(sources.T[:, :, None], x0[None, :], y0[None, :], params)
-    return BeatTables(entry_t=_entry_time(x0, params), cross_t=_cross_time(x0, params), deadline=deadline)
+    return BeatTables(entry_t=entry_time(x0, params), cross_t=cross_time(x0, params), deadline=deadline)
 
 
 def first_argmin(values):
@@ -211,7 +206,7 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     slot_xy, row = slot
     nb = priority.ndim - 1
     col = functools.partial(_col, nb=nb)
-    cost_fn = POLICIES[policy]
+    pol = get_policy(policy)
     inf = jnp.array(jnp.inf, dtype=x0.dtype)
     entry_t, cross_t = col(tables.entry_t), col(tables.cross_t)
     if tables.deadline is None:  # one plan: test where the items are at t
@@ -245,10 +240,10 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
 
     # 3. the policy's choice, then the two moves
     n_lanes = x0.shape[0]
-    view = StepView(x=col(x0) - params.belt_speed_mm_s * t, y=col(y0), robot_xy=carry.robot_xy,
-                    slot_xy=col(slot_xy), priority=priority)
-    cost = cost_fn(view, params)
-    if policy in INDEXED_COSTS:
+    view = StepView(x_mm=col(x0) - params.belt_speed_mm_s * t, y_mm=col(y0), robot_xy_mm=carry.robot_xy,
+                    slot_xy_mm=col(slot_xy), priority=priority)
+    cost = pol.cost_fn(view, params)
+    if pol.indexed:
         # distinct integer costs = item mod N: the least one is the choice (ties in the
         # policy's own order were broken by index inside the cost, as first_argmin does)
         big = jnp.iinfo(cost.dtype).max
@@ -326,7 +321,7 @@ def simulate_beat(
     Args:
         items_xy: (N, 2) item positions at t = 0 of the run's clock (x ascending).
         params: :class:`Params`; ``params.slots_mm`` is (M, 2).
-        policy: one of ``fs``, ``greedy_nc``, ``greedy``, ``order`` (static).
+        policy: a registered policy name (static; :mod:`deltasort_jax.engine.policies`).
         t0: () when the beat starts (the robot is free).
         robot_xy: (2,) robot position at t0 (default: ``params.start_xy_mm``).
         priority: (N,) rank of each item, for the ``order`` policy; or (N, *P) for a

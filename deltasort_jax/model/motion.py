@@ -1,9 +1,13 @@
 """Bow-shaped paths, the modified trapezoidal motion law, and moving-item interception.
 
-Every function here is pure ``jax.numpy``, elementwise over its array arguments,
-so it can be ``vmap``ped or broadcast freely. Units: mm, s.
+This module is the engine's one source of the physics: every other engine module
+(the step, the policies, the bounds, the trajectories, the scene's derived numbers)
+calls it, and nothing here imports the rest of the package. Every function is pure
+``jax.numpy``, elementwise over its array arguments, so it can be ``vmap``ped or
+broadcast freely (:func:`contraction_slope` also takes plain Python floats). Units:
+mm, s; items move in -x at the belt speed.
 
-Paper references (Zhang et al. 2018) and the fixes of MODEL.md:
+Paper references (Zhang et al. 2018) and the project's fixes (docs/model.md):
 
 * eqs. 2-3, Fig. 8: bow path length ``S(d) = d + 2h - (4 - pi) R`` with the corner
   radius shrunk to ``R_eff = min(R, d/2)`` for short moves.
@@ -16,7 +20,9 @@ Paper references (Zhang et al. 2018) and the fixes of MODEL.md:
   takes ``S / v_max + T_a`` if ``S >= v_max T_a`` and ``2 sqrt(S / (k a_max))``
   otherwise (``v_max`` not reached, same peak acceleration).
 * eq. 9: the robot leaves ``P`` at ``t0`` and meets the item where it will be:
-  ``tau = T_move(S(|A(t0 + tau) - P|))``, solved by Newton's method.
+  ``tau = T_move(S(|A(t0 + tau) - P|))``, solved by :data:`INTERCEPT_NEWTON_STEPS`
+  Newton steps. The map is a contraction with factor ``v L`` (``L`` of
+  :func:`contraction_slope`), which the scene keeps <= 1/2.
 """
 
 from __future__ import annotations
@@ -25,8 +31,10 @@ import math
 
 import jax.numpy as jnp
 
-MT_K = 1.0 / math.pi + 0.5  # v(T/2) = MT_K * a_max * T/2
+MT_K = 1.0 / math.pi + 0.5  # k of the motion law: v(T/2) = MT_K * a_max * T/2
 _FOUR_MINUS_PI = 4.0 - math.pi
+# Newton steps of eq. 9 after the start tau_0 = T(|A - P|) (see intercept_time).
+INTERCEPT_NEWTON_STEPS = 6
 
 
 # ---------------------------------------------------------------------------------
@@ -56,12 +64,36 @@ def bow_path_length_slope(d, h_mm, corner_radius_mm):
     return jnp.where(0.5 * d < jnp.minimum(corner_radius_mm, h_mm), 1.0 - 0.5 * _FOUR_MINUS_PI, 1.0)
 
 
+def bow_segments(d, h_mm, corner_radius_mm):
+    """Arc lengths at which the bow's five segments end (the last one ends at S).
+
+    The bow climbs ``h - R``, turns a quarter arc of radius ``R``, runs ``d - 2R``
+    across, turns a second quarter arc and descends ``h - R``, with ``R = R_eff`` of
+    :func:`effective_corner_radius`.
+
+    Args:
+        d: (...,) horizontal distance of the move, mm (>= 0).
+        h_mm: bow height h.
+        corner_radius_mm: nominal corner radius R.
+    Returns:
+        (b1, b2, b3, b4), each shaped like ``d``, mm: the end of the climb, of the
+        first arc, of the horizontal run and of the second arc.
+    """
+    r = effective_corner_radius(d, h_mm, corner_radius_mm)
+    l_arc = 0.5 * math.pi * r
+    b1 = h_mm - r
+    b2 = b1 + l_arc
+    b3 = b2 + (d - 2.0 * r)
+    return b1, b2, b3, b3 + l_arc
+
+
 def bow_point(s, start_xy, end_xy, z0_mm, h_mm, corner_radius_mm):
     """Point at arc length ``s`` along the bow from ``start_xy`` to ``end_xy``.
 
     The path lies in the vertical plane through both points: straight up ``h - R``,
     quarter arc of radius ``R``, straight across ``d - 2R``, quarter arc, straight
-    down ``h - R`` (with ``R = R_eff``). The working plane is at ``z0_mm``.
+    down ``h - R`` (with ``R = R_eff``; break points of :func:`bow_segments`). The
+    working plane is at ``z0_mm``.
 
     Args:
         s: (...,) arc length, mm, clipped to [0, S].
@@ -77,11 +109,7 @@ def bow_point(s, start_xy, end_xy, z0_mm, h_mm, corner_radius_mm):
     u = jnp.where(d > 0, delta / safe_d, jnp.array([1.0, 0.0], dtype=delta.dtype))
     r = effective_corner_radius(d, h_mm, corner_radius_mm)
     s = jnp.clip(s, 0.0, bow_path_length(d, h_mm, corner_radius_mm))
-    l_up = h_mm - r
-    l_arc = 0.5 * math.pi * r
-    l_across = d - 2.0 * r
-    b1, b2 = l_up, l_up + l_arc
-    b3, b4 = b2 + l_across, b2 + l_across + l_arc
+    b1, b2, b3, b4 = bow_segments(d, h_mm, corner_radius_mm)
     safe_r = jnp.where(r > 0, r, 1.0)
     phi1 = jnp.clip((s - b1) / safe_r, 0.0, 0.5 * math.pi)
     phi2 = jnp.clip((s - b3) / safe_r, 0.0, 0.5 * math.pi)
@@ -127,6 +155,29 @@ def modified_trapezoid_duration_slope(path_mm, v_max_mm_s, a_max_mm_s2):
     long_move = path_mm >= v_max_mm_s * t_a
     safe = jnp.maximum(path_mm, 1e-12)
     return jnp.where(long_move, 1.0 / v_max_mm_s, 1.0 / jnp.sqrt(MT_K * a_max_mm_s2 * safe))
+
+
+def contraction_slope(v_max_mm_s, a_max_mm_s2, h_mm):
+    """L = max(1 / v_max, 1 / sqrt(k a_max 2h)), s/mm: a Lipschitz constant of
+    ``d -> T(S(d))``.
+
+    ``dS/dd <= 1`` (eqs. 2-3) and every bow is at least ``S >= 2h`` long; the motion
+    law's ``dT/dS`` is ``1 / v_max`` on the cruise branch and ``1 / sqrt(k a_max S) <=
+    1 / sqrt(k a_max 2h)`` on the short one. So eq. 9's fixed-point map
+    ``tau -> T(S(|A(t0 + tau) - P|))`` contracts with factor ``v L`` at belt speed
+    ``v`` (the scene's largest belt speed is ``0.5 / L``), and a move's duration
+    changes by at most ``L`` s per mm its end point moves.
+
+    Args:
+        v_max_mm_s, a_max_mm_s2, h_mm: the motion law and the bow height: Python
+            numbers (the scene's derived numbers: a Python float, in float64), or
+            arrays (``jax.numpy``, elementwise, traceable).
+    Returns:
+        L in s/mm, broadcast over the arguments.
+    """
+    if all(isinstance(a, (int, float)) for a in (v_max_mm_s, a_max_mm_s2, h_mm)):
+        return max(1.0 / v_max_mm_s, 1.0 / math.sqrt(MT_K * a_max_mm_s2 * 2.0 * h_mm))
+    return jnp.maximum(1.0 / v_max_mm_s, 1.0 / jnp.sqrt(MT_K * a_max_mm_s2 * 2.0 * h_mm))
 
 
 def _accel_half(u, t_a, a_max):
@@ -201,22 +252,52 @@ def move_duration(d, params):
     return modified_trapezoid_duration(s, params.v_max_mm_s, params.a_max_mm_s2)
 
 
+def entry_time(x0, params):
+    """When an item at ``x0`` at t = 0 crosses ``x_max`` (enters the workspace), s.
+
+    Args:
+        x0: (...,) item x at t = 0, mm.
+        params: :class:`deltasort_jax.model.scene.Params` (belt speed, x_max).
+    Returns:
+        (...,) ``(x0 - x_max) / v``; 0 if the item is already inside, inf if it is
+        outside on a static belt.
+    """
+    v = params.belt_speed_mm_s
+    gap = jnp.maximum(x0 - params.x_max_mm, 0.0)
+    return jnp.where(gap > 0, gap / jnp.where(v > 0, v, 1.0) + jnp.where(v > 0, 0.0, jnp.inf), 0.0)
+
+
+def cross_time(x0, params):
+    """When an item at ``x0`` at t = 0 crosses ``x_min`` (leaves the workspace), s.
+
+    Args:
+        x0: (...,) item x at t = 0, mm.
+        params: :class:`deltasort_jax.model.scene.Params` (belt speed, x_min).
+    Returns:
+        (...,) ``(x0 - x_min) / v``; inf on a static belt.
+    """
+    v = params.belt_speed_mm_s
+    return jnp.where(v > 0, (x0 - params.x_min_mm) / jnp.where(v > 0, v, 1.0), jnp.inf)
+
+
 def _distance(ax, ay, px, py):
     return jnp.sqrt((ax - px) ** 2 + (ay - py) ** 2)
 
 
-def intercept_time(from_xy, item_xy, params, iterations: int = 6):
+def intercept_time(from_xy, item_xy, params, iterations: int = INTERCEPT_NEWTON_STEPS):
     """Solve eq. 9: the move time ``tau`` to meet an item moving at -belt_speed in x.
 
     Args:
         from_xy: (2,) where the robot leaves from, at the decision time.
         item_xy: (2,) the item's position at the decision time.
         params: :class:`Params` (belt speed, h, R, v_max, a_max).
-        iterations: Newton steps after the start ``tau_0 = T(|A - P|)``. Validation
+        iterations: Newton steps after the start ``tau_0 = T(|A - P|)``
+            (:data:`INTERCEPT_NEWTON_STEPS` = 6, the engine's one count). Validation
             keeps the fixed-point map a contraction with factor <= 1/2; at belt
             speeds of a few mm/s the factor is ~1e-3 and 2 steps reach 1e-12 s; at the
             largest allowed speed, items near the kinks of T(S(d)) need 5 steps for
-            1e-9 s (tests/test_motion.py), so 6 are taken.
+            1e-9 s (tests/test_motion.py), so 6 are taken. Fewer steps are only for
+            approximations that say so (the smoothed simulator of the lambda study).
     Returns:
         tau in s; the pick point is ``item_xy - (belt_speed * tau, 0)``.
     """

@@ -4,7 +4,7 @@ Two objects come out of a scene:
 
 * :class:`Scene` -- a frozen dataclass of plain Python numbers, loaded from TOML,
   validated eagerly (errors name the parameter and its allowed range), printed as
-  JSON by ``deltasort scene --json`` (keys of INTERFACES.md section 1).
+  JSON by ``deltasort scene --json`` (keys in docs/formats.md, "Resolved scene").
 * :class:`Params` -- a ``NamedTuple`` of arrays that the jitted simulator takes as a
   *traced* argument. Everything a sweep varies (belt speed, lambda, a_max, dwells,
   even the slot coordinates) lives here, so sweeping it never recompiles. Shapes
@@ -25,12 +25,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import tomllib
 
+from .motion import accel_phase_time, contraction_slope
+
 ORDERS = ("bottom_to_top", "top_to_bottom")
 BOX_FILLS = ("raster", "serpentine")
 F_UNITS = {"mm": 1.0, "m": 1000.0}
-
-# k of the modified trapezoid: v(T/2) = k * a_max * T/2 (integral of eq. 17).
-MT_K = 1.0 / math.pi + 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +53,7 @@ class Scene:
     slave_arm_mm: float = 800.0
     base_radius_mm: float = 150.0
     plate_radius_mm: float = 51.0
-    # --- open parameters (MODEL.md) ------------------------------------------------
+    # --- open parameters (docs/model.md, "Open parameters") -------------------------
     # a_max is calibrated so that FS1's mean beat time at 7 mm/s is 28.0 s.
     a_max_mm_s2: float = 88932.1
     corner_radius_mm: float = 100.0
@@ -81,7 +80,7 @@ class Scene:
     f_offset: float = 0.2
     # default belt speed of the CLI
     belt_speed_mm_s: float = 7.0
-    # Delta robot kinematics (issue 4): working plane height and joint limits
+    # Delta robot kinematics: working plane height and joint limits
     work_z_mm: float = -750.0
     max_joint_speed_rad_s: float = 31.4
     max_joint_accel_rad_s2: float = 1500.0
@@ -98,15 +97,16 @@ class Scene:
 
     @property
     def accel_time_s(self) -> float:
-        """T_a: duration of the acceleration phase to v_max (MODEL.md, eq. 19 fixed)."""
-        return self.v_max_mm_s / (MT_K * self.a_max_mm_s2)
+        """T_a: duration of the acceleration phase to v_max (eq. 19 fixed), s
+        (:func:`deltasort_jax.model.motion.accel_phase_time`)."""
+        return accel_phase_time(self.v_max_mm_s, self.a_max_mm_s2)
 
     @property
     def max_belt_speed_mm_s(self) -> float:
         """Largest belt speed for which the interception equation (eq. 9) is a
-        contraction with factor <= 1/2 (unique pick time, fast Newton)."""
-        slope = max(1.0 / self.v_max_mm_s, 1.0 / math.sqrt(MT_K * self.a_max_mm_s2 * 2 * self.h_mm))
-        return 0.5 / slope
+        contraction with factor <= 1/2 (unique pick time, fast Newton): ``0.5 / L``
+        with L of :func:`deltasort_jax.model.motion.contraction_slope`, mm/s."""
+        return 0.5 / contraction_slope(self.v_max_mm_s, self.a_max_mm_s2, self.h_mm)
 
     def slots(self, order: str) -> np.ndarray:
         """Slot coordinates (items_per_beat, 2) in mm, in fill order."""
@@ -195,7 +195,7 @@ class Scene:
 
     # ----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """The resolved scene with the keys of INTERFACES.md section 1."""
+        """The resolved scene with the keys of docs/formats.md ("Resolved scene")."""
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             if f.name in ("slots_override_mm", "lambda_"):

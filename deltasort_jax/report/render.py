@@ -1,55 +1,34 @@
-"""``deltasort reproduce``: run every experiment, then write REPORT.md and manifest.json.
+"""REPORT.md, rendered from a results folder: rendering only, no computation.
 
-:func:`reproduce` runs Table 2, Table 3, Table 4 and the matching speed
-(:mod:`deltasort_jax.studies.tables`), then, where the modules exist, the analysis steps
-``lambda_search``, ``bounds``, ``calibration`` and ``figures`` (each
-``run(out_dir, *, quick, seed, progress) -> dict`` and ``report_md(out_dir) -> str``),
-with the same output folder, quick flag and seed. :func:`report_md` builds the
-Markdown of the four tables from the CSV files alone (so it can be rebuilt from a
-results folder): every number of the paper beside ours with our 95 % intervals, and a
-plain statement, computed from the numbers, of what reproduced and what did not.
+:func:`write_report` reads the CSV/JSON files that the studies wrote
+(:mod:`deltasort_jax.studies.reproduce`) and ``manifest.json``, and renders every
+number of the paper beside ours with our 95 % intervals, and a plain statement of
+what reproduced and what did not. Statistics come from the files; the paper's numbers
+from :mod:`deltasort_jax.studies.paper`. It can be rebuilt from any results folder:
+``deltasort report --out results`` (or ``write_report("results")``).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import datetime as _dt
-import importlib
-import importlib.metadata
-import importlib.util
-import inspect
 import json
 import math
-import os
-import platform
-import subprocess
-import sys
-import time
-import traceback
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..model.scene import Scene, from_mapping
 from ..runtime.sweeps import atomic_write_text, is_writer
-from ..studies.tables import (
+from ..studies.paper import (
     PAPER_MATCHING_SPEED,
-    TABLE2_STRATEGIES,
-    baseline_of,
-    paired_sd_ratio,
+    PAPER_ST_TEXT,
+    PAPER_TEXT_NUMBERS,
     paper_table,
-    ratio_gain,
-    run_matching_speed,
-    run_table2,
-    run_table3,
-    run_table4,
+    paper_table2_stats,
 )
-
-ANALYSIS_STEPS = ("lambda_search", "bounds", "calibration", "figures")
-ANALYSIS_MODULES = {"lambda_search": "deltasort_jax.studies.lambda_search", "bounds": "deltasort_jax.studies.bounds",
-                    "calibration": "deltasort_jax.studies.calibration", "figures": "deltasort_jax.report.figures"}
-VERSION_PACKAGES = ("jax", "jaxlib", "numpy", "optax", "pandas", "matplotlib", "scipy", "tqdm")
+from ..studies.strategies import get_strategy
+from . import analysis, figures
 
 
 # ---------------------------------------------------------------------------------
@@ -102,12 +81,10 @@ def _paper_table2_md() -> str:
 
 def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
     """Markdown of Table 2 and the summary findings it supports."""
-    from ..model.scene import Scene
-
     scene = scene or Scene()
     beats = _read(out_dir, "table2_beats.csv")
     stats = _read(out_dir, "table2_stats.csv")
-    samples = _read(out_dir, "table2_samples.csv")
+    pairs = _read(out_dir, "table2_pairs.csv")
     if beats is None or stats is None:
         return "## Table 2\n\nNot run (no table2_stats.csv).\n", []
     st = stats.set_index("strategy")
@@ -147,20 +124,27 @@ def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
 
     findings: list[str] = []
     g = lambda s, c: st.loc[s, c] if s in st.index else math.nan  # noqa: E731
+    paper2_fs1 = paper_table2_stats()["FS1"]["mean"]
     if "FS1" in st.index:
         findings.append(
             f"**Calibration.** FS1's mean beat time at {speed:g} mm/s is {f(g('FS1', 'mean_beat_time_s'))} s "
-            f"[{f(g('FS1', 'ci95_low_s'))}, {f(g('FS1', 'ci95_high_s'))}] (paper 28.03 s). The scene's a_max "
+            f"[{f(g('FS1', 'ci95_low_s'))}, {f(g('FS1', 'ci95_high_s'))}] (paper {f(paper2_fs1)} s). The scene's a_max "
             "was calibrated for 28.0 s on seed 0's 1000 beats, so this agreement holds by construction.")
-    if {"FS1", "FS2"} <= set(st.index) and samples is not None:
-        a = samples[samples.strategy == "FS1"].beat_time_s.to_numpy()
-        b = samples[samples.strategy == "FS2"].beat_time_s.to_numpy()
-        rg = ratio_gain(a, b)
+    paper2 = paper_table2_stats()
+    pair = pairs.set_index(["strategy", "other"]) if pairs is not None else None
+
+    def pair_row(s, o):
+        return pair.loc[(s, o)] if pair is not None and (s, o) in pair.index else None
+
+    fs12 = pair_row("FS2", "FS1")
+    if fs12 is not None:
+        lo, hi = fs12.gain_ci95_low_pct, fs12.gain_ci95_high_pct
         findings.append(
-            f"**FS1 vs FS2.** The paper finds no significant difference (28.03 vs 28.11 s). Ours: "
+            f"**FS1 vs FS2.** The paper finds no significant difference ({f(paper2['FS1']['mean'])} vs "
+            f"{f(paper2['FS2']['mean'])} s). Ours: "
             f"{f(g('FS1', 'mean_beat_time_s'))} vs {f(g('FS2', 'mean_beat_time_s'))} s; FS2's gain over FS1 "
-            f"{f(rg['gain'])} % [{f(rg['lo'])}, {f(rg['hi'])}] "
-            + ("(no significant difference: reproduced)." if rg["lo"] <= 0 <= rg["hi"]
+            f"{f(fs12.gain_pct)} % [{f(lo)}, {f(hi)}] "
+            + ("(no significant difference: reproduced)." if lo <= 0 <= hi
                else "(a significant difference, though small)."))
     for s in ("GRS1", "GRS2", "GES1", "GES2"):
         if s not in st.index:
@@ -173,50 +157,48 @@ def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
         lo, hi = r.gain_ci95_low_pct, r.gain_ci95_high_pct
         sig = "significantly positive" if lo > 0 else "significantly negative" if hi < 0 else "not significant"
         findings.append(
-            f"**{s} gain over {baseline_of(s)}: {'reproduced' if ok else 'not reproduced'}.** Ours "
+            f"**{s} gain over {get_strategy(s).baseline}: {'reproduced' if ok else 'not reproduced'}.** Ours "
             f"{f(r.gain_pct)} % [{f(lo)}, {f(hi)}] over {int(r.n_beats)} beats ({sig}); the paper reports "
             f"{f(r.paper_gain_pct)} % over 10 beats"
             + ("." if ok else f", outside what 10 beats of our distribution would give (z = {f(r.paper_gain_z)})."))
     for s, base in (("GRS1", "FS1"), ("GRS2", "FS2")):
-        if {s, base} <= set(st.index) and samples is not None and not _isnan(st.loc[s, "sd_beat_time_s"]):
-            a = samples[samples.strategy == base].beat_time_s.to_numpy()
-            b = samples[samples.strategy == s].beat_time_s.to_numpy()
-            pm = paired_sd_ratio(a, b)
+        pm = pair_row(s, base)
+        if pm is not None and s in st.index and not _isnan(st.loc[s, "sd_beat_time_s"]):
             paper_ratio = st.loc[s, "paper_sd_s"] / st.loc[base, "paper_sd_s"]
-            ok = pm["ratio"] < 1 and pm["p"] < 0.05
+            ok = pm.sd_ratio < 1 and pm.sd_ratio_p < 0.05
             findings.append(
                 f"**SD of {s} vs {base}: {'reproduced in direction' if ok else 'not reproduced'}.** Paper "
                 f"{f(st.loc[s, 'paper_sd_s'])} vs {f(st.loc[base, 'paper_sd_s'])} s (ratio {f(paper_ratio)}: "
                 f"greedy much less variable); ours {f(st.loc[s, 'sd_beat_time_s'])} vs "
-                f"{f(st.loc[base, 'sd_beat_time_s'])} s (ratio {f(pm['ratio'])}, Pitman-Morgan p = {f(pm['p'], 3)}).")
-    if samples is not None:
-        for s, nc in (("GRS1", "GRS1NC"), ("GRS2", "GRS2NC")):
-            a = samples[samples.strategy == s].beat_time_s.to_numpy()
-            b = samples[samples.strategy == nc].beat_time_s.to_numpy()
-            if a.size and a.size == b.size and np.array_equal(a, b):
-                findings.append(
-                    f"**{s} = {nc} in single beats.** Their beat times are identical on all {a.size} beats: "
-                    "the cost function's f(x) (eq. 12) is 0 for x >= 0, and in a single beat the items start in "
-                    f"[x_max - L_beat, x_max] = [{scene.x_max_mm - scene.beat_length_mm:g}, {scene.x_max_mm:g}] mm "
-                    f"and travel only v x BT = {speed * a.mean():.0f} mm during the beat, so no candidate ever has "
-                    "x < 0 and lambda f never acts. The cost function can only matter in continuous runs "
-                    "(Table 4), where a backlog pushes items downstream.")
+                f"{f(st.loc[base, 'sd_beat_time_s'])} s (ratio {f(pm.sd_ratio)}, Pitman-Morgan p = "
+                f"{f(pm.sd_ratio_p, 3)}).")
+    for s, nc in (("GRS1", "GRS1NC"), ("GRS2", "GRS2NC")):
+        pm = pair_row(s, nc)
+        if pm is not None and bool(pm.identical):
+            mean_bt = g(s, "mean_beat_time_s")
+            findings.append(
+                f"**{s} = {nc} in single beats.** Their beat times are identical on all {int(pm.n_beats)} beats: "
+                "the cost function's f(x) (eq. 12) is 0 for x >= 0, and in a single beat the items start in "
+                f"[x_max - L_beat, x_max] = [{scene.x_max_mm - scene.beat_length_mm:g}, {scene.x_max_mm:g}] mm "
+                f"and travel only v x BT = {speed * mean_bt:.0f} mm during the beat, so no candidate ever has "
+                "x < 0 and lambda f never acts. The cost function can only matter in continuous runs "
+                "(Table 4), where a backlog pushes items downstream.")
     if "GRS1" in st.index and not _isnan(st.loc["GRS1", "planning_s_per_step"]):
         findings.append(
             f"**Planning time.** GRS: {f(st.loc['GRS1', 'planning_s_per_beat'], 5)} s per beat in a batch "
-            f"({f(st.loc['GRS1', 'planning_s_per_step'] * 1e6, 2)} µs per step) vs the paper's 0.1026 s per beat "
-            "(0.00171 s per step; the paper's text gives ST_GRS2/60 = 0.00136 s, but 0.0996/60 = 0.00166 s), "
-            "against the 60/140 = 0.4286 s cycle budget. Ours is the vectorised throughput of a whole beat "
-            "(selection and motion simulation) on this CPU."
-            + (f" GES: {f(st.loc['GES1', 'planning_s_per_beat'], 3)} s per beat (paper 21.26 s per beat; the "
-               "text says ST_GES2 = 21.58 s where Table 2 has 21.85 s)."
+            f"({f(st.loc['GRS1', 'planning_s_per_step'] * 1e6, 2)} µs per step) vs the paper's "
+            f"{f(paper2['GRS1']['st'], 4)} s per beat ({PAPER_ST_TEXT['GRS1_per_step']} s per step; the paper's "
+            f"text gives ST_GRS2/60 = {PAPER_ST_TEXT['GRS2_per_step']} s, but {f(paper2['GRS2']['st'], 4)}/60 = "
+            f"{paper2['GRS2']['st'] / 60:.5f} s), against the 60/140 = 0.4286 s cycle budget. Ours is the "
+            "vectorised throughput of a whole beat (selection and motion simulation) on this CPU."
+            + (f" GES: {f(st.loc['GES1', 'planning_s_per_beat'], 3)} s per beat (paper "
+               f"{PAPER_ST_TEXT['GES1_per_beat']} s per beat; the text says ST_GES2 = {PAPER_ST_TEXT['GES2_per_beat']} "
+               f"s where Table 2 has {f(paper2['GES2']['st'])} s)."
                if "GES1" in st.index and not _isnan(st.loc["GES1", "planning_s_per_beat"]) else ""))
     return "\n".join(lines), findings
 
 
 def table3_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
-    from ..model.scene import Scene
-
     scene = scene or Scene()
     t3 = _read(out_dir, "table3.csv")
     if t3 is None:
@@ -361,44 +343,37 @@ def matching_md(out_dir: Path) -> tuple[str, list[str]]:
     return "\n".join(lines), findings
 
 
-def _why(out_dir: Path, scene) -> str:
-    """The structural reason for small gains, with this scene's numbers."""
-    from ..model.motion import MT_K
-
-    samples = _read(out_dir, "table2_samples.csv")
-    h, r_c = scene.h_mm, scene.corner_radius_mm
-    fixed_path = 2 * h - (4 - math.pi) * r_c
-    t_a = scene.v_max_mm_s / (MT_K * scene.a_max_mm_s2)
-    fixed_time = fixed_path / scene.v_max_mm_s + t_a
+def _why(out_dir: Path) -> str:
+    """The structural reason for small gains, from ``table2_structure.json``."""
+    path = Path(out_dir) / "table2_structure.json"
+    if not path.exists():
+        return ""
+    s = json.loads(path.read_text())
     text = [
         "**Why.** With the bow path every move climbs and descends h: S(d) = d + 2h - (4 - pi) R, so "
-        f"{fixed_path:.0f} mm of every move's path and {fixed_time * 1000:.0f} ms of its duration "
-        f"(S/v_max plus the acceleration-phase time T_a = {t_a * 1000:.0f} ms), plus the dwells "
-        f"({(scene.pick_dwell_s + scene.place_dwell_s) * 1000:.0f} ms per item), do not depend on which item is "
-        "picked."]
-    if samples is not None and "path_mm" in samples.columns:
-        fs = samples[samples.strategy == "FS1"]
-        if len(fs) and fs.path_mm.notna().all():
-            per_move = fs.path_mm.mean() / (2 * scene.items_per_beat)
-            per_item_time = fs.beat_time_s.mean() / scene.items_per_beat
-            fixed_share_t = (2 * fixed_time + scene.pick_dwell_s + scene.place_dwell_s) / per_item_time
-            text.append(
-                f"Measured on FS1's beats: the mean move is {per_move:.0f} mm long, so {100 * fixed_path / per_move:.0f} % "
-                f"of the path and {100 * fixed_share_t:.0f} % of the time per item ({per_item_time:.3f} s) are fixed. "
-                "With the box beside the belt, the horizontal part of a pick-and-place cycle is close to "
-                "separable (item-to-box plus box-to-item), so the order of picking can only shave the "
-                "remainder, and gains of the paper's 5-10 % need a geometry in which the choice matters "
-                "more; the optimal-bound and calibration sections below (where available) measure that ceiling.")
+        f"{s['fixed_path_mm']:.0f} mm of every move's path and {s['fixed_time_s'] * 1000:.0f} ms of its duration "
+        f"(S/v_max plus the acceleration-phase time T_a = {s['accel_time_s'] * 1000:.0f} ms), plus the dwells "
+        f"({s['dwell_s'] * 1000:.0f} ms per item), do not depend on which item is picked."]
+    if s.get("mean_move_mm") is not None:
+        text.append(
+            f"Measured on FS1's beats: the mean move is {s['mean_move_mm']:.0f} mm long, so "
+            f"{100 * s['fixed_path_share']:.0f} % of the path and {100 * s['fixed_time_share']:.0f} % of the time per "
+            f"item ({s['time_per_item_s']:.3f} s) are fixed. "
+            "With the box beside the belt, the horizontal part of a pick-and-place cycle is close to "
+            "separable (item-to-box plus box-to-item), so the order of picking can only shave the "
+            "remainder, and gains of the paper's 5-10 % need a geometry in which the choice matters "
+            "more; the optimal-bound and calibration sections below (where available) measure that ceiling.")
     return " ".join(text)
 
 
-def report_md(out_dir: str | Path, scene=None, manifest: dict | None = None,
-              analysis_sections: list[str] | None = None) -> str:
-    """REPORT.md from the CSVs in ``out_dir`` (plus the analysis sections, if given)."""
-    from ..model.scene import Scene
-
+def report_md(out_dir: str | Path, scene=None) -> str:
+    """REPORT.md from the files in ``out_dir``: the four tables, the analysis sections
+    and figures of the studies that ran (``manifest.json`` says which)."""
     out_dir = Path(out_dir)
-    scene = scene or Scene()
+    mpath = out_dir / "manifest.json"
+    manifest = json.loads(mpath.read_text()) if mpath.exists() else None
+    if scene is None:  # the scene the studies ran with
+        scene = from_mapping(manifest["scene"]) if manifest and "scene" in manifest else Scene()
     parts = [("table2", table2_md), ("table3", table3_md), ("table4", table4_md), ("matching", matching_md)]
     sections, findings = [], []
     for key, fn in parts:
@@ -419,181 +394,34 @@ def report_md(out_dir: str | Path, scene=None, manifest: dict | None = None,
         if manifest.get("quick"):
             head += ["**Quick run:** small samples and a reduced GA; intervals are wide and the numbers are "
                      "indicative only. Run `deltasort reproduce` for the full report.", ""]
-    head += ["All beats are random layouts drawn by the project's fixed convention (MODEL.md): the paper's own "
-             "layouts are unknown, so its per-beat numbers cannot be matched one to one; its 10-beat means are "
-             "compared with the distribution of ours.", ""]
+    head += ["All beats are random layouts drawn by the project's fixed convention (docs/model.md): the paper's "
+             "own layouts are unknown, so its per-beat numbers cannot be matched one to one; its 10-beat means "
+             "are compared with the distribution of ours.", ""]
     summary = ["## What reproduced and what did not", ""] + [f"- {x}" for x in findings]
-    summary += ["- " + _why(out_dir, scene), ""]
+    why = _why(out_dir)
+    summary += (["- " + why] if why else []) + [""]
     text = "\n".join(head + summary + sections)
-    for sec in analysis_sections or []:
+    steps = {e["step"]: e for e in manifest.get("steps", [])} if manifest else {}
+    for name, render in analysis.SECTIONS.items():
+        if name not in steps:
+            continue
+        entry = steps[name]
+        sec = render(out_dir) if entry.get("status") == "ok" else f"## {name}\n\nFailed: {entry.get('error')}\n"
         text += "\n" + sec.strip() + "\n"
     text += "\n" + _paper_text_numbers_md() + "\n"
     return text
 
 
 def _paper_text_numbers_md() -> str:
-    rows = [
-        ["FS1 / FS2 belt travel per beat at 7 mm/s (text)", "196.21 / 196.7 mm", "Table 3 lists 196.24 / 196.74"],
-        ["matching speeds from Table 3 (text)", "FS1 7.0, GRS1 7.5, FS2 7.0, GRS2 8.0 mm/s", "L_beat / BT"],
-        ["gain in matching speed (text)", "GRS1 7.14 %, GRS2 14.28 %", "(7.5 - 7) / 7 and (8 - 7) / 7"],
-        ["matching speeds from Table 4 (text)", "FS1/FS2 7.14, GRS1NC 7.41, GRS1 7.5, GRS2NC 7.72, GRS2 8.0 mm/s",
-         "see the matching-speed table"],
-        ["ST_GRS1/60, ST_GRS2/60 (text)", "0.00171, 0.00136 s", "0.0996/60 = 0.00166 s: the text's 0.00136 is a slip"],
-        ["ST_GES1, ST_GES2 (text)", "21.26, 21.58 s", "Table 2 has 21.85 s for GES2"],
-        ["cycle budget", "0.4286 s", "60/140"],
-    ]
+    rows = [list(r) for r in PAPER_TEXT_NUMBERS]
     return "## Numbers quoted in the paper's text\n\n" + md_table(["what", "paper", "note"], rows) + "\n"
 
 
-# ---------------------------------------------------------------------------------
-# manifest
-# ---------------------------------------------------------------------------------
-def package_versions() -> dict[str, str | None]:
-    out: dict[str, str | None] = {"python": platform.python_version()}
-    for name in VERSION_PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = None
-    try:
-        out["deltasort_jax"] = importlib.metadata.version("deltasort_jax")
-    except importlib.metadata.PackageNotFoundError:
-        out["deltasort_jax"] = None
-    return out
-
-
-def git_state() -> dict[str, Any]:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                timeout=10, check=True).stdout.strip()
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain"], capture_output=True,
-                                text=True, timeout=10, check=True).stdout
-        return {"commit": commit, "dirty": bool(status.strip()), "root": str(root)}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None, "root": str(root)}
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if isinstance(x, (str, int, bool)) or x is None:
-        return x
-    return str(x)
-
-
-# ---------------------------------------------------------------------------------
-# the pipeline
-# ---------------------------------------------------------------------------------
-def _call_analysis(mod, out_dir, quick, seed, progress, scene):
-    kw = {"quick": quick, "seed": seed, "progress": progress}
-    try:
-        if "scene" in inspect.signature(mod.run).parameters:
-            kw["scene"] = scene
-    except (TypeError, ValueError):
-        pass
-    return mod.run(out_dir, **kw)
-
-
-def reproduce(ctx, *, seed: int, quick: bool, sizes: dict, ga_config=None, steps=None,
-              command: str | None = None) -> int:
-    """Run the pipeline into ``ctx.out_dir``; write REPORT.md and manifest.json. Exit code."""
-    import jax
-
-    t_start = time.perf_counter()
-    git = git_state()  # before anything is written
-    steps = list(steps or ())
-    out = ctx.out_dir
-    out.mkdir(parents=True, exist_ok=True)
-    log: list[dict[str, Any]] = []
-    analysis_md: list[str] = []
-    ok_all = True
-    runners = {
-        "table2": lambda: run_table2(ctx, seed=seed, ga_config=ga_config, **sizes["table2"]),
-        "table3": lambda: run_table3(ctx, seed=seed, **sizes["table3"]),
-        "table4": lambda: run_table4(ctx, seed=seed, **sizes["table4"]),
-        "matching-speed": lambda: run_matching_speed(ctx, seed=seed, **sizes["matching_speed"]),
-    }
-    for step in steps:
-        t0 = time.perf_counter()
-        entry: dict[str, Any] = {"step": step}
-        try:
-            if step in runners:
-                entry["summary"] = runners[step]()
-                entry["status"] = "ok"
-            else:
-                name = ANALYSIS_MODULES[step]
-                if importlib.util.find_spec(name) is None:
-                    entry["status"] = "absent"
-                else:
-                    mod = importlib.import_module(name)
-                    entry["summary"] = _call_analysis(mod, out, quick, seed, ctx.progress, ctx.scene)
-                    entry["status"] = "ok"
-        except Exception as exc:  # a failed step is reported, the others still run
-            ok_all = False
-            entry["status"] = "failed"
-            entry["error"] = f"{type(exc).__name__}: {exc}"
-            entry["traceback"] = traceback.format_exc()
-            print(f"deltasort reproduce: step {step} failed: {entry['error']}", file=sys.stderr)
-        entry["wall_s"] = round(time.perf_counter() - t0, 3)
-        print(f"reproduce: {step} {entry['status']} in {entry['wall_s']:.1f} s", file=sys.stderr)
-        log.append(entry)
-    for step in ANALYSIS_STEPS:
-        if step not in steps:
-            continue
-        name = ANALYSIS_MODULES[step]
-        if importlib.util.find_spec(name) is None:
-            analysis_md.append(f"## {step}\n\nNot available (module {name} is not installed).\n")
-            continue
-        entry = next(e for e in log if e["step"] == step)
-        if entry["status"] != "ok":
-            analysis_md.append(f"## {step}\n\nFailed: {entry.get('error')}\n")
-            continue
-        try:
-            analysis_md.append(importlib.import_module(name).report_md(out))
-        except Exception as exc:
-            analysis_md.append(f"## {step}\n\nIts report section failed: {type(exc).__name__}: {exc}\n")
-
-    manifest = {
-        "command": command or "deltasort reproduce",
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "quick": quick,
-        "seed": seed,
-        "sizes": sizes,
-        "argv": list(sys.argv),
-        "ga_config": None if ga_config is None else dataclasses.asdict(ga_config),
-        "chunks": {"single": ctx.chunk_single, "continuous": ctx.chunk_continuous, "ga": ctx.chunk_ga},
-        "dtype": np.dtype(ctx.dtype).name,
-        "cache_dir": None if ctx.cache_dir is None else str(ctx.cache_dir),
-        "scene": ctx.scene.to_dict(),
-        "steps": [{k: v for k, v in e.items() if k != "traceback"} | ({"traceback": e["traceback"]}
-                                                                        if "traceback" in e else {}) for e in log],
-        "versions": package_versions(),
-        "git": git,
-        "devices": [str(d) for d in jax.devices()],
-        "platform": jax.devices()[0].platform,
-        "host": {"cpu_count": os.cpu_count(), "machine": platform.machine(), "system": platform.system()},
-    }
-    manifest["total_wall_s"] = round(time.perf_counter() - t_start, 3)
-    text = report_md(out, ctx.scene, manifest, analysis_md)
-    manifest["total_wall_s"] = round(time.perf_counter() - t_start, 3)
+def write_report(out_dir: str | Path, scene=None) -> Path:
+    """Render the figures (where their data are) and ``REPORT.md`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    path = out_dir / "REPORT.md"
     if is_writer():
-        atomic_write_text(out / "REPORT.md", text)
-        atomic_write_text(out / "manifest.json", json.dumps(_jsonable(manifest), indent=2) + "\n")
-    print(f"reproduce: wrote {out / 'REPORT.md'} and {out / 'manifest.json'} "
-          f"({manifest['total_wall_s']:.1f} s)", file=sys.stderr)
-    return 0 if ok_all else 1
-
-
-__all__ = ["TABLE2_STRATEGIES", "report_md", "reproduce", "package_versions", "git_state"]
+        figures.plot_all(out_dir)
+        atomic_write_text(path, report_md(out_dir, scene))
+    return path

@@ -9,7 +9,7 @@ written again here. Composing them with the inverse kinematics gives
 and second time derivatives, by nested forward-mode differentiation (``jax.jvp``) --
 no finite differences.
 
-Moves come from an event log (INTERFACES.md section 3, :func:`moves_from_events`) or
+Moves come from an event log (``docs/formats.md#event-log``, :func:`moves_from_events`) or
 straight from simulator outputs (:func:`beat_moves`, used by the batched report over
 random beats). Times are those of the log: seconds from the run's start (from the
 beat's start in single mode).
@@ -35,14 +35,19 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from ..engine.policies import check_policy, standalone_policies
+from ..engine.simulate import simulate_beat
+from ..model.layouts import random_beats
 from ..model.motion import (
     bow_path_length,
     bow_point,
+    bow_segments,
     effective_corner_radius,
     modified_trapezoid_duration,
     modified_trapezoid_profile,
 )
 from ..model.scene import Params, Scene, make_params
+from ..runtime.parallel import batch_apply
 from .kinematics import Kin, ik, ik_margin, make_kin
 
 MOVE_KINDS = ("pick", "place")
@@ -60,8 +65,10 @@ MODES = ("single", "continuous")
 # an event log's move duration must match the motion law to this (float32 logs of long
 # continuous runs carry ~1e-4 s of rounding; a wrong start point costs >= ~10 ms)
 DURATION_TOL_S = 2e-3
-_CHUNK = 8192  # samples per jitted call of the dense sampler
-_PEAK_CHUNK = 256  # moves per jitted call of the peak report
+# examples per compiled chunk, one fixed width each: an event log of any length
+# reuses one program (per n_points for the peaks)
+SAMPLE_CHUNK = 8192  # samples of the dense sampler
+PEAK_CHUNK = 256  # moves of the peak report
 _INSIDE = 1e-5  # fraction of a segment's duration by which its end samples stay inside it
 
 
@@ -177,19 +184,17 @@ def time_at_arclength(s_target, path_mm, params: Params, iterations: int = 48):
 
 def segment_times(start_xy, end_xy, params: Params):
     """Times (6,) at which a bow move enters its five segments (up, corner arc,
-    across, corner arc, down) and ends, s since the move's start.
+    across, corner arc, down) and ends, s since the move's start, and the move's
+    effective corner radius (mm).
 
-    The segment lengths are those of :func:`deltasort_jax.model.motion.bow_point` (with
-    :func:`deltasort_jax.model.motion.effective_corner_radius`).
+    The segments are those of :func:`deltasort_jax.model.motion.bow_point`
+    (:func:`deltasort_jax.model.motion.bow_segments`).
     """
     d = jnp.sqrt(jnp.sum((end_xy - start_xy) ** 2))
     path = bow_path_length(d, params.h_mm, params.corner_radius_mm)
     r = effective_corner_radius(d, params.h_mm, params.corner_radius_mm)
-    b1 = params.h_mm - r
-    b2 = b1 + 0.5 * np.pi * r
-    b3 = b2 + d - 2.0 * r
-    b4 = b3 + 0.5 * np.pi * r
-    inner = jax.vmap(lambda s: time_at_arclength(s, path, params))(jnp.stack([b1, b2, b3, b4]))
+    breaks = jnp.stack(bow_segments(d, params.h_mm, params.corner_radius_mm))
+    inner = jax.vmap(lambda s: time_at_arclength(s, path, params))(breaks)
     zero = jnp.zeros_like(d)
     return jnp.concatenate([zero[None], inner, move_duration_s(path, params)[None]]), r
 
@@ -251,6 +256,8 @@ def beat_moves(events, start_xy):
 
 
 def _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points):
+    """:func:`move_peaks` of the (M,) moves ``starts -> ends``; moves that did not happen
+    (``valid`` False) have zero peaks and count as reachable."""
     pk = jax.vmap(lambda a, b: move_peaks(a, b, params, work_z_mm, kin, n_points))(starts, ends)
     zero = lambda x: jnp.where(valid.reshape((-1,) + (1,) * (x.ndim - 1)), x, jnp.zeros_like(x))
     return pk._replace(
@@ -263,7 +270,6 @@ def _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points):
 def _beat_report_fn(policy: str, n_points: int):
     """Per-beat function for :func:`deltasort_jax.runtime.parallel.batch_apply`: simulate a
     single beat, then the peaks of its 2N moves."""
-    from ..engine.simulate import simulate_beat
 
     def fn(items_xy, params, work_z_mm, kin):
         res = simulate_beat(items_xy, params, policy, wait=False)
@@ -273,9 +279,11 @@ def _beat_report_fn(policy: str, n_points: int):
     return fn
 
 
-@functools.partial(jax.jit, static_argnames=("n_points",))
-def _peaks_jit(starts, ends, valid, params, work_z_mm, kin, n_points):
-    return _peaks_of_moves(starts, ends, valid, params, work_z_mm, kin, n_points)
+@functools.cache
+def move_peaks_fn(n_points: int):
+    """Per-move :func:`move_peaks` with a static ``n_points`` (one object per value, for
+    :func:`deltasort_jax.runtime.parallel.batch_apply`)."""
+    return functools.partial(move_peaks, n_points=n_points)
 
 
 # ---------------------------------------------------------------------------------
@@ -312,7 +320,7 @@ def read_events_csv(path: str | Path) -> pd.DataFrame:
         raise ValueError(f"events file {path} is empty") from exc
     missing = [c for c in REQUIRED_EVENT_COLUMNS if c not in df.columns]
     if missing:
-        raise ValueError(f"events file {path}: missing columns {missing} (INTERFACES.md section 3)")
+        raise ValueError(f"events file {path}: missing columns {missing} (docs/formats.md, 'Event log')")
     return df
 
 
@@ -403,16 +411,26 @@ def _durations(d, params):
 # ---------------------------------------------------------------------------------
 # dense sampling -> trajectory table (OutputTrajectory)
 # ---------------------------------------------------------------------------------
-@jax.jit
-def _sample_chunk(t_rel, starts, ends, params, work_z_mm, kin):
-    return jax.vmap(lambda t, a, b: joint_sample(t, a, b, params, work_z_mm, kin))(t_rel, starts, ends)
+def joint_samples(t_rel, start_xy, end_xy, params: Params, work_z_mm, kin: Kin) -> JointSample:
+    """:func:`joint_sample` of B samples, each of its own move (NumPy outputs).
+
+    Evaluated in chunks of :data:`SAMPLE_CHUNK` samples (the last one padded): one
+    compiled program for any B.
+
+    Args:
+        t_rel: (B,) time since each sample's move started, s.
+        start_xy, end_xy: (B, 2) each sample's move, mm.
+        params, work_z_mm, kin: as :func:`joint_sample` (shared by every sample).
+    """
+    return batch_apply(joint_sample, (t_rel, start_xy, end_xy), (params, work_z_mm, kin),
+                       chunk_size=SAMPLE_CHUNK, min_chunk=SAMPLE_CHUNK)
 
 
 def sample_moves(moves: Moves, scene: Scene, dt_s: float = 0.001) -> pd.DataFrame:
     """Sample every move every ``dt_s`` (and at its end) -> the trajectory table.
 
     Returns:
-        DataFrame with :data:`TRAJECTORY_COLUMNS` (INTERFACES.md section 7), one row
+        DataFrame with :data:`TRAJECTORY_COLUMNS` (``docs/formats.md#joint-trajectories``), one row
         per sample, moves in time order.
     Raises:
         ValueError: bad ``dt_s``, or a sample outside the workspace of the robot
@@ -433,15 +451,8 @@ def sample_moves(moves: Moves, scene: Scene, dt_s: float = 0.001) -> pd.DataFram
     params = motion_params(scene, dtype)
     kin = make_kin(scene, dtype)
     z0 = np.asarray(scene.work_z_mm, dtype)
-    parts = []
-    for lo in range(0, total, _CHUNK):
-        sl = np.arange(lo, lo + _CHUNK).clip(max=total - 1)
-        mi = move_idx[sl]
-        out = _sample_chunk(t_rel[sl].astype(dtype), moves.start_xy[mi].astype(dtype),
-                            moves.end_xy[mi].astype(dtype), params, z0, kin)
-        n = min(_CHUNK, total - lo)
-        parts.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
-    js = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+    js = joint_samples(t_rel.astype(dtype), moves.start_xy.astype(dtype)[move_idx],
+                       moves.end_xy.astype(dtype)[move_idx], params, z0, kin)
     bad = ~js.reachable | ~np.all(np.isfinite(js.theta) & np.isfinite(js.omega) & np.isfinite(js.alpha), axis=1)
     if bad.any():
         i = int(np.argmax(bad))
@@ -491,22 +502,15 @@ def _check_points(n_points: int) -> None:
 def events_peaks(moves: Moves, scene: Scene, n_points: int = 64) -> MovePeaks:
     """Per-move peaks (NumPy, leading axis M) of the moves of an event log.
 
-    Evaluated in equal chunks of :data:`_PEAK_CHUNK` moves (the last one padded), so
+    Evaluated in equal chunks of :data:`PEAK_CHUNK` moves (the last one padded), so
     every log compiles the same program once per ``n_points``.
     """
     _check_points(n_points)
     dtype = default_dtype()
-    m = len(moves.kind)
     params, kin = motion_params(scene, dtype), make_kin(scene, dtype)
     z0 = np.asarray(scene.work_z_mm, dtype)
-    parts = []
-    for lo in range(0, m, _PEAK_CHUNK):
-        sl = np.arange(lo, lo + _PEAK_CHUNK).clip(max=m - 1)
-        out = _peaks_jit(jnp.asarray(moves.start_xy[sl], dtype), jnp.asarray(moves.end_xy[sl], dtype),
-                         jnp.asarray(np.arange(lo, lo + _PEAK_CHUNK) < m), params, z0, kin, n_points)
-        n = min(_PEAK_CHUNK, m - lo)
-        parts.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+    return batch_apply(move_peaks_fn(n_points), (moves.start_xy.astype(dtype), moves.end_xy.astype(dtype)),
+                       (params, z0, kin), chunk_size=PEAK_CHUNK, min_chunk=PEAK_CHUNK, devices=1)
 
 
 def random_beats_peaks(scene: Scene, n_beats: int, policy: str = "greedy", order: str = "bottom_to_top",
@@ -522,11 +526,7 @@ def random_beats_peaks(scene: Scene, n_beats: int, policy: str = "greedy", order
         (peaks, valid, meta): :class:`MovePeaks` with leading axes (K, 2N), the (K, 2N)
         mask of moves that happened, and the arrays beat (K, 2N), slot, kind.
     """
-    from ..engine.policies import check_policy
-    from ..model.layouts import random_beats
-    from ..runtime.parallel import batch_apply
-
-    check_policy(policy, ("fs", "greedy_nc", "greedy"))
+    check_policy(policy, standalone_policies())
     _check_points(n_points)
     if not (isinstance(n_beats, int) and n_beats >= 1):
         raise ValueError(f"beats must be an integer >= 1, got {n_beats}")
@@ -612,6 +612,7 @@ def plot_slot(df: pd.DataFrame, scene: Scene, beat: int, slot: int, path: str | 
     """Figure of the pick and place moves of one slot: the Cartesian path (top view and
     height along the path) and the joint angles, speeds and accelerations against
     time, with the scene's joint limits."""
+    # matplotlib only here: its import (~0.5 s) and backend choice are for this figure alone
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,15 +1,23 @@
-"""Batching, chunking and sharding of per-example functions.
+"""The one batching layer: chunking, padding and sharding of per-example functions.
 
 ``batch_apply(fn, batched, shared)`` evaluates ``fn(*example, *shared)`` for every
 example along the leading axis of ``batched``:
 
-* ``jax.vmap`` over the examples of a chunk, ``jax.jit`` once per (fn, chunk shape,
-  device count) -- equal-size chunks (the last one padded) mean one compile;
+* ``jax.vmap`` over the examples of a chunk (or ``jax.lax.map``, one example at a
+  time, for examples with large intermediates), ``jax.jit`` once per (fn, chunk
+  width, device count, mode);
+* chunk widths come from a fixed ladder (:func:`chunk_ladder`: the device count times
+  1, 2, 4, ... up to the requested chunk size; or one fixed width), every chunk of a
+  call has the same width and the last one is padded by repeating the last example:
+  a batch of any size compiles one of a handful of programs, and batches of
+  different sizes share them. Padding never changes a value (each example is
+  computed on its own) and the padded outputs are dropped;
 * the chunk's batch axis is sharded over a 1-D :class:`jax.sharding.Mesh` named
   ``"batch"`` of all requested devices (CPU host devices on this machine, GPUs or a
   multi-host ``jax.distributed`` cluster elsewhere); ``shared`` is replicated;
-* a Python loop over chunks bounds memory whatever the batch size, and an optional
-  callback sees each finished chunk (progress bars, resumable writers).
+* a Python loop over chunks bounds memory whatever the batch size; an optional
+  callback sees each finished chunk (resumable writers) and an optional progress
+  function the number of examples each chunk finished (progress bars).
 
 On a CPU the cores are exposed as host devices with ``deltasort --devices N`` (or
 :func:`set_host_devices` before JAX initialises its backend).
@@ -23,9 +31,14 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-_COMPILED: dict[Any, Callable] = {}
+_COMPILED: dict[Any, tuple[Callable, Mesh]] = {}
+# XLA:CPU option of the fast-compile mode: LLVM's expensive passes are skipped. The
+# single-beat program compiles in ~1.8 s instead of ~3 s with the same run time and
+# the same values (measured on the 2-core CI machine)
+_FAST_CPU_OPTIONS = {"xla_llvm_disable_expensive_passes": True}
 
 
 def set_host_devices(n: int | None) -> None:
@@ -51,17 +64,26 @@ def get_devices(devices: int | None = None) -> list:
     return all_devices[:devices]
 
 
-def _compiled(fn: Callable, n_devices: int) -> tuple[Callable, Mesh]:
-    key = (fn, n_devices)
+def compiler_options(fast_compile: bool) -> dict | None:
+    """XLA compiler options of a compile mode (the backend must be initialised:
+    call it when compiling, after the CLI has set the device count)."""
+    return _FAST_CPU_OPTIONS if fast_compile and jax.default_backend() == "cpu" else None
+
+
+def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize: bool) -> tuple[Callable, Mesh]:
+    key = (fn, n_devices, fast_compile, vectorize)
     if key not in _COMPILED:
         mesh = Mesh(np.array(get_devices(n_devices)), ("batch",))
         batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
         replicated = NamedSharding(mesh, PartitionSpec())
 
         def run(batched, shared):
-            return jax.vmap(lambda *ex: fn(*ex, *shared))(*batched)
+            if vectorize:
+                return jax.vmap(lambda *ex: fn(*ex, *shared))(*batched)
+            return jax.lax.map(lambda ex: fn(*ex, *shared), batched)
 
-        jitted = jax.jit(run, in_shardings=(batch_sharding, replicated), out_shardings=batch_sharding)
+        jitted = jax.jit(run, in_shardings=(batch_sharding, replicated), out_shardings=batch_sharding,
+                         compiler_options=compiler_options(fast_compile))
         _COMPILED[key] = (jitted, mesh)
     return _COMPILED[key]
 
@@ -70,13 +92,13 @@ def _to_host(y) -> np.ndarray:
     """A sharded output as one NumPy array on this host; on a multi-process mesh
     (``jax.distributed``) the shards of the other hosts are gathered first."""
     if jax.process_count() > 1 and not getattr(y, "is_fully_addressable", True):
-        from jax.experimental import multihost_utils
-
         return np.asarray(multihost_utils.process_allgather(y, tiled=True))
     return np.asarray(y)
 
 
 def batch_size_of(batched) -> int:
+    """The common leading size B of the arrays of ``batched`` (``ValueError`` if none or
+    if they disagree)."""
     leaves = jax.tree_util.tree_leaves(batched)
     if not leaves:
         raise ValueError("batch_apply needs at least one batched array")
@@ -86,12 +108,41 @@ def batch_size_of(batched) -> int:
     return sizes.pop()
 
 
-def chunk_plan(total: int, chunk_size: int, n_devices: int) -> int:
-    """Chunk length: at most ``chunk_size``, a multiple of the device count."""
+def _round_up(n: int, multiple: int) -> int:
+    return int(-(-n // multiple) * multiple)
+
+
+def chunk_ladder(chunk_size: int, n_devices: int, min_chunk: int | None = None) -> tuple[int, ...]:
+    """The chunk widths :func:`batch_apply` compiles for a requested ``chunk_size``.
+
+    ``min_chunk * 2**k`` below the cap, then the cap; ``min_chunk`` (default: the
+    device count) and the cap (``chunk_size``) are rounded up to multiples of the
+    device count. E.g. ``(1, 2, 4, ..., 128, 256)`` for 256 on one device, ``(4, 8,
+    16, 32)`` for 30 on four, ``(256,)`` for 256 with ``min_chunk=256``.
+    """
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    chunk = min(chunk_size, total)
-    return int(-(-chunk // n_devices) * n_devices)
+    cap = _round_up(chunk_size, n_devices)
+    width = min(cap, _round_up(n_devices if min_chunk is None else max(min_chunk, 1), n_devices))
+    rungs = []
+    while width < cap:
+        rungs.append(width)
+        width *= 2
+    return (*rungs, cap)
+
+
+def chunk_plan(total: int, chunk_size: int, n_devices: int, min_chunk: int | None = None) -> int:
+    """Chunk width for ``total`` examples: the smallest rung of :func:`chunk_ladder`
+    that holds them all, else the cap (then several chunks)."""
+    ladder = chunk_ladder(chunk_size, n_devices, min_chunk)
+    return next((w for w in ladder if w >= total), ladder[-1])
+
+
+def programs_compiled(fn: Callable) -> int:
+    """How many programs :func:`batch_apply` has compiled for ``fn`` (all chunk widths,
+    device counts and compile modes): a batch of a new size that reuses a rung of the
+    ladder adds none."""
+    return sum(jitted._cache_size() for key, (jitted, _) in _COMPILED.items() if key[0] is fn)
 
 
 def batch_apply(
@@ -102,28 +153,47 @@ def batch_apply(
     devices: int | None = None,
     on_chunk: Callable[[int, int, Any], None] | None = None,
     start: int = 0,
+    progress: Callable[[int], Any] | None = None,
+    fast_compile: bool = False,
+    min_chunk: int | None = None,
+    vectorize: bool = True,
 ):
     """Evaluate ``fn(*example, *shared)`` over the leading axis of ``batched``.
 
     Args:
         fn: per-example pure function. Pass the same function object on every call
-            (e.g. a module-level function or a cached ``functools.partial``) so the
-            compiled program is reused.
+            (e.g. a module-level function or a ``functools.cache``d factory's result)
+            so the compiled program is reused.
         batched: tuple of pytrees with a common leading batch axis B.
         shared: tuple of pytrees passed unbatched to every example (replicated).
-        chunk_size: examples per chunk (memory bound).
+        chunk_size: at most this many examples per chunk (memory bound); the width
+            is a rung of :func:`chunk_ladder` (:func:`chunk_plan`).
         devices: number of devices to shard over (default: all).
         on_chunk: called as ``on_chunk(lo, hi, outputs_of_chunk)`` after each chunk.
         start: skip the examples before this index (resuming); their outputs are not
             returned.
+        progress: called as ``progress(hi - lo)`` after each chunk (e.g. a tqdm bar's
+            ``update``).
+        fast_compile: skip XLA:CPU's expensive LLVM passes (:func:`compiler_options`):
+            for programs compiled often and run briefly (the analyses); other
+            backends ignore it.
+        min_chunk: the ladder's smallest width (default: the device count). Pass
+            ``chunk_size`` for one fixed width: one program whatever the batch size,
+            for examples cheap enough that padding a small batch costs less than a
+            compile; the default suits expensive examples (a GA run per beat).
+        vectorize: ``jax.vmap`` over a chunk's examples; False: ``jax.lax.map``, one
+            example after the other inside the compiled chunk (the memory of one
+            example's intermediates, and the values of ``fn`` compiled unbatched --
+            XLA can round a vectorised program differently in the last bit).
     Returns:
         The outputs as numpy arrays, batch axis B - start, or ``None`` if ``on_chunk``
-        is given (outputs then go only to the callback, memory stays bounded).
+        is given (outputs then go only to the callback, memory stays bounded) or no
+        example is left.
     """
     total = batch_size_of(batched)
     n_dev = len(get_devices(devices))
-    chunk = chunk_plan(max(total - start, 1), chunk_size, n_dev)
-    jitted, _ = _compiled(fn, n_dev)
+    chunk = chunk_plan(max(total - start, 1), chunk_size, n_dev, min_chunk)
+    jitted, _ = _compiled(fn, n_dev, fast_compile, vectorize)
     outs = []
     for lo in range(start, total, chunk):
         hi = min(lo + chunk, total)
@@ -134,8 +204,8 @@ def batch_apply(
             on_chunk(lo, hi, res)
         else:
             outs.append(res)
-    if on_chunk is not None:
-        return None
-    if not outs:
+        if progress is not None:
+            progress(hi - lo)
+    if on_chunk is not None or not outs:
         return None
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *outs)

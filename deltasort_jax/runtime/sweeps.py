@@ -51,7 +51,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
+
+from ..engine.policies import get_policy
+from ..engine.simulate import simulate_run
+from ..model.layouts import random_beats
+from ..model.scene import ORDERS, check_belt_speed, make_params
+from .parallel import batch_apply, chunk_plan, get_devices
 
 # Modules whose source defines the numbers a sweep produces (part of the cache key).
 _SOURCE_MODULES = (
@@ -73,8 +82,6 @@ def maybe_init_distributed() -> bool:
     """
     if os.environ.get("DELTASORT_DISTRIBUTED", "0") not in ("1", "true", "yes"):
         return False
-    import jax
-
     try:
         jax.distributed.initialize()
     except (ValueError, RuntimeError) as exc:
@@ -87,8 +94,6 @@ def maybe_init_distributed() -> bool:
 
 def is_writer() -> bool:
     """True on the process that writes files (process 0; always True on one host)."""
-    import jax
-
     try:
         return jax.process_index() == 0
     except Exception:  # backend not usable: a single process
@@ -138,12 +143,19 @@ def source_hash(extra_modules: tuple[str, ...] = ()) -> str:
     h = hashlib.sha256()
     for name in _SOURCE_MODULES + tuple(extra_modules):
         spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            h.update(f"{name}:absent".encode())
-            continue
         h.update(name.encode())
         h.update(Path(spec.origin).read_bytes())
     return h.hexdigest()
+
+
+def policy_source_hash(policy: str) -> str | None:
+    """sha256 of the file defining a policy from outside the package (a plugin), so
+    that an edited plugin never reuses stale chunks; None for the built-in policies
+    (their modules are in the source hash already)."""
+    source = get_policy(policy).source
+    if not source or Path(source).resolve().is_relative_to(Path(__file__).resolve().parents[1]):
+        return None
+    return hashlib.sha256(Path(source).read_bytes()).hexdigest()
 
 
 def cache_key(name: str, config: dict, arrays: dict[str, np.ndarray] | None = None,
@@ -164,8 +176,6 @@ def cache_key(name: str, config: dict, arrays: dict[str, np.ndarray] | None = No
 # the chunked, resumable loop
 # ---------------------------------------------------------------------------------
 def _progress_bar(total: int, desc: str, progress: bool, unit: str):
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=desc, unit=unit, disable=not progress, file=sys.stderr,
                 dynamic_ncols=True, leave=False)
 
@@ -281,8 +291,6 @@ def run_sweep(
         devices: devices to shard over (default: all).
         **kwargs: passed to :func:`run_chunked` (config, key_arrays, cache_dir, ...).
     """
-    from .parallel import batch_apply, chunk_plan, get_devices
-
     n_dev = len(get_devices(devices))
     width = chunk_plan(chunk_size, chunk_size, n_dev)
 
@@ -303,10 +311,6 @@ def beats_for_seeds(seeds, scene, n_beats: int, stream: bool, dtype=np.float32) 
     Drawn eagerly (op by op, no fusion), so the coordinates are bit-identical to those
     the ``simulate`` command draws for the same seed.
     """
-    import jax
-
-    from ..model.layouts import random_beats
-
     seeds = np.asarray(seeds)
     keys = jax.vmap(jax.random.PRNGKey)(seeds.astype(np.int32))
     out = jax.vmap(lambda k: random_beats(k, scene, n_beats, stream, dtype))(keys)
@@ -324,10 +328,6 @@ def run_kernel(policy: str, mode: str) -> Callable:
     beat), ``missed_items`` (), ``mean_beat_time_s`` (), ``first_miss_beat`` ()
     (-1 if none).
     """
-    import jax.numpy as jnp
-
-    from ..engine.simulate import simulate_run
-
     def fn(layout, speed, slots, lam, params):
         dt = params.belt_speed_mm_s.dtype
         p = params._replace(belt_speed_mm_s=speed.astype(dt), slots_mm=slots.astype(dt),
@@ -406,8 +406,6 @@ def simulate_design(
     Returns:
         The outputs of :func:`run_kernel`, each with a leading axis ``len(design)``.
     """
-    from ..model.scene import ORDERS, check_belt_speed, make_params
-
     check_belt_speed(design.speeds, scene)
     params = make_params(scene, ORDERS[0], float(design.speeds[0]), dtype=dtype)
     slots = np.stack([scene.slots(o) for o in ORDERS]).astype(dtype)
@@ -420,7 +418,7 @@ def simulate_design(
                 design.lams[idx].astype(dtype))
 
     config = {"scene": scene.to_dict(), "policy": policy, "mode": mode, "n_beats": n_beats,
-              "dtype": np.dtype(dtype).name}
+              "dtype": np.dtype(dtype).name, "policy_source": policy_source_hash(policy)}
     return run_sweep(name, fn, make_batch, (params,), len(design), chunk_size=chunk_size,
                      devices=devices, config=config, key_arrays=design.key_arrays(),
                      cache_dir=cache_dir, progress=progress,

@@ -1,8 +1,8 @@
 """Search the paper's open scene parameters for the scene closest to Tables 2 and 3.
 
-The paper leaves open (MODEL.md): a_max, the corner radius R, the dwells, the start
-point O, the box (position, rows x cols, pitch, the two numberings of Fig. 5) and
-where the belt and its item band lie. Every one of them is a traced
+The paper leaves open (``docs/model.md#open-parameters``): a_max, the corner radius
+R, the dwells, the start point O, the box (position, rows x cols, pitch, the two
+numberings of Fig. 5) and where the belt and its item band lie. Every one of them is a traced
 :class:`~deltasort_jax.model.scene.Params` field (the slots are a traced (N, 2) array), so
 a batch of candidate scenes runs through the same two compiled single-beat programs
 (FS and GRS) as one vmapped batch.
@@ -40,12 +40,14 @@ included), then cross-entropy refinement (a diagonal Gaussian fitted to the elit
 in the normalised parameter cube, categorical choices resampled from the elite),
 fixed seed. The robot's joint limits (scene ``max_joint_accel_rad_s2``,
 ``max_joint_speed_rad_s``) are a constraint: candidates whose GRS moves exceed them
-(inverse kinematics along every bow of a beat, :func:`joint_peaks`) rank last. Walking down the ranking, candidates whose GRS moves exceed the robot's
-joint speed or acceleration limits (inverse kinematics along every bow,
-:func:`joint_check`) are dropped; the first top-k within the limits and the default
-are re-scored on fresh, larger samples.
+(inverse kinematics along every bow of a beat, :func:`joint_peaks`) rank last.
+Walking down the ranking, candidates whose GRS moves exceed the robot's joint speed or
+acceleration limits (inverse kinematics along every bow, :func:`joint_check`) are
+dropped; the first top-k within the limits and the default are re-scored on fresh,
+larger samples.
 **Reachability**: on a static belt the exact assignment optimum
-(:func:`deltasort_jax.studies.bounds.static_optimum`) bounds every planner's gain over FS.
+(:func:`deltasort_jax.planners.assignment.static_optimum`) bounds every planner's gain
+over FS.
 """
 
 from __future__ import annotations
@@ -60,9 +62,17 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
+from ..engine.evaluate import fs_beats, single_beats
+from ..model.layouts import random_beats
 from ..model.scene import ORDERS, Scene, load_scene, make_params
-from .bounds import _assign, _bar, _static_costs, fs_beats, single_beats
+from ..planners.assignment import assign, static_costs
+from ..robot.kinematics import check_points, make_kin
+from ..robot.trajectory import move_peaks, random_beats_peaks
+from ..runtime.parallel import batch_apply
+from ..runtime.progress import progress_bar
+from .paper import PAPER_GAINS_PCT, paper_table
 
 G_MM_S2 = 9806.65
 GRIDS = ((3, 20), (4, 15), (5, 12), (6, 10), (10, 6), (12, 5), (15, 4), (20, 3))
@@ -86,11 +96,8 @@ SIGMA = {"mean": 0.25, "sd": 0.15, "delta": 0.05}
 
 def paper_targets():
     """Table 2 means / SDs at 7 mm/s and Table 3's 6 -> 8.5 mm/s change, per strategy."""
-    import pandas as pd
-
-    data = (Path(__file__).resolve().parents[1] / "data")
-    t2 = pd.read_csv(data / "table2.csv").set_index("beat")
-    t3 = pd.read_csv(data / "table3.csv")
+    t2 = paper_table(2).set_index("beat")
+    t3 = paper_table(3)
     out = {}
     for s in STRATS:
         g = t3[t3["strategy"] == s].set_index("v_conveyor_mm_s")["mean_beat_time_s"]
@@ -314,20 +321,14 @@ def simulate_candidates(cands: Candidates, unit_layout, base: Scene, speeds=SPEE
 
 
 JOINT_PENALTY = 1.0e4  # added to the score of a candidate beyond the joint limits
-JOINT_CHUNK = 2048  # moves per compiled call of the joint-peak program
+JOINT_CHUNK = 2048  # moves per compiled chunk of the joint-peak program (one fixed width)
 JOINT_POINTS = 16  # samples per move (3 per bow segment)
 
 
-@functools.cache
-def _joint_fn():
-    from ..robot.trajectory import move_peaks
-    from .bounds import analysis_jit
-
-    def one(a, b, p, z, kin):
-        pk = move_peaks(a, b, p, z, kin, JOINT_POINTS)
-        return jnp.max(pk.accel), jnp.max(pk.speed), pk.reachable
-
-    return analysis_jit(jax.vmap(one, in_axes=(0, 0, 0, None, None)))
+def _joint_peak(start_xy, end_xy, params, work_z_mm, kin):
+    """Peak joint acceleration (rad/s^2), speed (rad/s) and reachability of one move."""
+    pk = move_peaks(start_xy, end_xy, params, work_z_mm, kin, JOINT_POINTS)
+    return jnp.max(pk.accel), jnp.max(pk.speed), pk.reachable
 
 
 def joint_peaks(cands: Candidates, picks, base: Scene, speed: float = 7.0):
@@ -341,14 +342,9 @@ def joint_peaks(cands: Candidates, picks, base: Scene, speed: float = 7.0):
     Args:
         picks: (C, orders, N, 2) pick points from :func:`simulate_candidates`.
     Returns:
-        accel (C,), speed (C,), reachable (C,) bool; NaN / True where the trajectory
-        module is not installed.
+        accel (C,), speed (C,), reachable (C,) bool.
     """
     c = len(cands)
-    try:
-        from ..robot.kinematics import make_kin
-    except ImportError:
-        return np.full(c, np.nan), np.full(c, np.nan), np.ones(c, bool)
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
     phys = decode(cands, base.h_mm)
     starts, ends, plist = [], [], []
@@ -372,15 +368,8 @@ def joint_peaks(cands: Candidates, picks, base: Scene, speed: float = 7.0):
     a, b = np.where(ok[:, None], a, 0.0).astype(dtype), np.where(ok[:, None], b, 1.0).astype(dtype)
     kin = make_kin(base, dtype)
     z = np.asarray(base.work_z_mm, dtype)
-    fn = _joint_fn()
-    total = len(a)
-    acc, spd, reach = np.zeros(total), np.zeros(total), np.ones(total, bool)
-    for lo in range(0, total, JOINT_CHUNK):
-        idx = np.minimum(np.arange(lo, lo + JOINT_CHUNK), total - 1)
-        part = jax.tree_util.tree_map(lambda x, idx=idx: x[idx], params)
-        r = fn(a[idx], b[idx], part, z, kin)
-        n = min(JOINT_CHUNK, total - lo)
-        acc[lo:lo + n], spd[lo:lo + n], reach[lo:lo + n] = (np.asarray(x)[:n] for x in r)
+    acc, spd, reach = batch_apply(_joint_peak, (a, b, params), (z, kin), chunk_size=JOINT_CHUNK,
+                                  fast_compile=True, min_chunk=JOINT_CHUNK, devices=1)
     per = lambda x: x.reshape(c, n_ord * m)
     return (per(np.where(ok, acc, 0.0)).max(1), per(np.where(ok, spd, 0.0)).max(1),
             per(reach | ~ok).all(1))
@@ -415,7 +404,7 @@ def static_gain(cands: Candidates, unit_layout, base: Scene, return_fs: bool = F
     (and, with ``return_fs``, FS's mean static beat time (C, 2 orders), s).
 
     At speed 0 FS picks item i for slot i, so its beat time is the trace of the cost
-    matrix; the optimum is its linear assignment (:mod:`deltasort_jax.studies.bounds`).
+    matrix; the optimum is its linear assignment (:mod:`deltasort_jax.planners.assignment`).
     """
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
     phys = decode(cands, base.h_mm)
@@ -426,9 +415,9 @@ def static_gain(cands: Candidates, unit_layout, base: Scene, return_fs: bool = F
     for oi, order in enumerate(ORDERS):
         p = candidate_params(phys, order, 0.0, base, dtype)
         pk = jax.tree_util.tree_map(lambda x: np.repeat(x, k, axis=0), p)
-        cost = np.asarray(_static_costs(lay.reshape(c * k, *lay.shape[2:]), pk), np.float64)
+        cost = np.asarray(static_costs(lay.reshape(c * k, *lay.shape[2:]), pk), np.float64)
         fs = np.trace(cost, axis1=1, axis2=2)
-        opt, _ = _assign(cost)
+        opt, _ = assign(cost)
         out[:, oi] = ((fs - opt) / fs * 100).reshape(c, k).mean(-1)
         fs_mean[:, oi] = fs.reshape(c, k).mean(-1)
     return (out, fs_mean) if return_fs else out
@@ -446,16 +435,14 @@ def search(base: Scene, seed: int, n_random: int, generations: int, children: in
     score, so every candidate within the limits ranks before every one beyond them
     (``check_joints=False``: not checked, every candidate counts as within them).
     """
-    from ..model.layouts import random_beats
-
     rng = np.random.default_rng(seed)
     unit = np.asarray(random_beats(jax.random.PRNGKey(seed), base, beats))
     total = (1 + n_random + generations * children) * beats * len(SPEEDS) * 4
-    bar = _bar(total, "calibration", progress)
+    bar = progress_bar(total, "calibration", progress)
     parts, scores, stage, all_stats = [], [], [], []
 
     def evaluate(c: Candidates, tag: int):
-        bt, picks = simulate_candidates(c, unit, base, progress=bar, return_picks=True)
+        bt, picks = simulate_candidates(c, unit, base, progress=bar.update, return_picks=True)
         st = stats_of(bt)
         sc, _ = score_of(st)
         if check_joints:
@@ -506,8 +493,6 @@ def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, chi
     Returns:
         (candidates, gains (C, 2) %, FS static mean beat time (C, 2) s).
     """
-    from ..model.layouts import random_beats
-
     rng = np.random.default_rng(seed + 7)
     unit = np.asarray(random_beats(jax.random.PRNGKey(seed + 3), base, beats))
     parts, gains, fss = [], [], []
@@ -534,8 +519,6 @@ def max_gain_search(base: Scene, seed: int, n_random: int, generations: int, chi
 
 def rescore(cands: Candidates, base: Scene, seed: int, beats: int, progress: bool = False):
     """Scores on fresh beats (seed + 1), and the full Table 3 speed grid."""
-    from ..model.layouts import random_beats
-
     unit = np.asarray(random_beats(jax.random.PRNGKey(seed + 1), base, beats))
     speeds = (6.0, 6.5, 7.0, 7.5, 8.0, 8.5)
     bt = simulate_candidates(cands, unit, base, speeds=speeds)
@@ -559,8 +542,6 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
         scene: base scene (default ``paper``): the fixed parameters (h, v_max, workspace,
             lambda, ...) and the default candidate.
     """
-    import pandas as pd
-
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -676,7 +657,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
             "scene": _jsonable(mg_scene.to_dict()),
             "joint": unchecked if quick else joint_check(mg_scene, beats=4, seed=seed),
         },
-        "paper_gain_pct": {"GRS1": 5.18, "GES1": 9.87, "GRS2": 10.32, "GES2": 10.61},
+        "paper_gain_pct": PAPER_GAINS_PCT,
         "kinematic_check": summary_kin,
         "share_within_joint_limits": float(np.mean(stats["joint"]["ok"])),
         "joint_limit_checked": len(joint) - 1, "joint_limit_failed": int(sum(not v["ok"] for k, v in joint.items() if k)),
@@ -692,13 +673,7 @@ def joint_check(scene: Scene, beats: int = 4, seed: int = 0) -> dict:
     """Do GRS's moves in this scene stay within the robot's joint speed and acceleration
     limits? Peaks over ``beats`` random beats per order at 7 mm/s
     (:func:`deltasort_jax.robot.trajectory.random_beats_peaks`: inverse kinematics along
-    every bow, exact derivatives). Without the trajectory module: ``ok`` is True and
-    the peaks are NaN (not checked)."""
-    try:
-        from ..robot.trajectory import random_beats_peaks
-    except ImportError:
-        return {"ok": True, "max_joint_accel_rad_s2": math.nan, "max_joint_speed_rad_s": math.nan,
-                "checked": False}
+    every bow, exact derivatives)."""
     acc, spd, reach = 0.0, 0.0, True
     for order in ORDERS:
         pk, valid, _ = random_beats_peaks(scene, beats, "greedy", order, seed=seed)
@@ -714,10 +689,6 @@ def joint_check(scene: Scene, beats: int = 4, seed: int = 0) -> dict:
 def _kinematic_check(scene: Scene) -> str:
     """Are all slots, the item band's corners and O reachable by the Delta robot of Table 1
     (inverse kinematics at the working height, :func:`deltasort_jax.robot.kinematics.check_points`)?"""
-    try:
-        from ..robot.kinematics import check_points
-    except ImportError:
-        return "not checked (no kinematics module)"
     band = [(x, y) for x in (scene.x_min_mm, scene.x_max_mm) for y in (scene.belt_y_min_mm, scene.belt_y_max_mm)]
     xy = np.concatenate([scene.slots(o) for o in ORDERS] + [np.asarray(band), np.asarray([scene.start_xy_mm])])
     pts = np.concatenate([xy, np.full((len(xy), 1), scene.work_z_mm)], axis=1)
@@ -733,8 +704,6 @@ def _jsonable(d):
 
 
 def _frame(phys: dict):
-    import pandas as pd
-
     cols = {}
     for k, v in phys.items():
         v = np.asarray(v)

@@ -8,43 +8,40 @@ continuous runs of K beats (Table 4's setting).
 
 * **Grid** (:func:`lambda_grid`): lambda x belt speed x placement order x stream seed,
   all traced :class:`~deltasort_jax.model.scene.Params` fields or batched inputs of ONE
-  compiled program (the exact simulator, policy ``greedy``, mode ``continuous``).
-  lambda = 0 is GRS-NC. Scored by the matching speed (largest grid speed below the
-  first speed with a miss) and the total time of the run.
-* **Gradient tuner** (:func:`tune_lambda`): the same run with one relaxation, the
-  selection. The exact step picks ``argmin_j L_j`` (eq. 11); :func:`soft_beat_step`
-  takes a fraction ``w_j = softmax(-L / temperature)_j`` of every available item
-  (capped by the mass the item has left, :func:`capped_softmin`) and advances the
-  clock by the ``w``-expected step duration; items are taken and lost fractionally
-  (an item's "availability" mass). The losses use a
-  logistic of the reachability margin of :func:`deltasort_jax.model.motion.reachable`
-  instead of its step. The cost ``L`` is :func:`deltasort_jax.engine.policies.greedy_cost`
-  and every duration comes from :mod:`deltasort_jax.model.motion` -- no second copy of the
-  physics. As temperature and margin scale go to 0 the surrogate is the exact
-  simulator (tested). ``log(lambda)`` is optimised with ``optax.adam`` on the
-  expected beat time plus a penalty per lost item, with an annealed temperature;
-  the result is then scored with the exact grid program.
+  compiled program (the exact simulator, policy ``greedy``, mode ``continuous``:
+  :func:`deltasort_jax.engine.evaluate.continuous_runs`). lambda = 0 is GRS-NC. Scored
+  by the matching speed (largest grid speed below the first speed with a miss) and
+  the total time of the run.
+* **Gradient tuner** (:func:`tune_lambda`): the same runs through the engine's soft
+  step (:mod:`deltasort_jax.engine.soft`: the selection relaxed to a capped softmin of
+  eq. 11, losses to a logistic of the reachability margin; the engine's policy cost
+  and physics). ``log(lambda)`` is optimised with ``optax.adam`` on the expected beat
+  time plus a penalty per lost item, with an annealed temperature; the result is
+  then scored with the exact grid program.
 """
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 import time
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
+import pandas as pd
 
-from ..engine.policies import StepView, greedy_cost
-from ..model.motion import intercept_time, move_duration
+from ..engine.evaluate import continuous_runs, stack_params
+from ..engine.soft import surrogate_value_and_grad
+from ..model.layouts import random_layouts
 from ..model.scene import ORDERS, Scene, load_scene, make_params
+from ..runtime.progress import progress_bar
+from .paper import PAPER_MATCHING_SPEED
+from .strategies import ORDER_TAG
 
-ORDER_TAG = {"bottom_to_top": "1", "top_to_bottom": "2"}
-RUN_CHUNK = 32  # continuous runs per compiled call (the batch is padded to a multiple)
+TUNED_STRATEGIES = ("GRS1NC", "GRS1", "GRS2NC", "GRS2")  # whose paper matching speeds the summary quotes
 
 
 def _dtype():
@@ -54,64 +51,6 @@ def _dtype():
 # ---------------------------------------------------------------------------------
 # the exact grid: one compiled program
 # ---------------------------------------------------------------------------------
-class RunSummary(NamedTuple):
-    """Per-run outputs of :func:`continuous_runs` (B runs of K beats).
-
-    Fields:
-        misses: (B,) items lost over the run.
-        total_time_s: (B,) end of the last beat, s.
-        mean_beat_time_s: (B,) s.
-    """
-
-    misses: Any
-    total_time_s: Any
-    mean_beat_time_s: Any
-
-
-TRACE_COUNT = {"continuous": 0}
-
-
-def _continuous_one(stream_xy, params):
-    from ..engine.simulate import simulate_run
-
-    TRACE_COUNT["continuous"] += 1  # runs at trace time only (the no-retrace test)
-    r = simulate_run(stream_xy, params, "greedy", "continuous")
-    return RunSummary(jnp.sum(r.misses), r.t_end_s[-1], jnp.mean(r.beat_time_s))
-
-
-@functools.cache
-def _continuous_fn():
-    from .bounds import analysis_jit
-
-    return analysis_jit(jax.vmap(_continuous_one))
-
-
-def continuous_runs(streams, seed_index, params, progress=None) -> RunSummary:
-    """Exact continuous greedy runs, each with its own parameters (one compile).
-
-    Args:
-        streams: (S, K, N, 2) stream layouts, one per seed, mm.
-        seed_index: (B,) which stream each run uses.
-        params: :class:`Params` with a leading axis B (lambda, speed, slots, ...).
-        progress: optional tqdm bar advanced per run.
-    Returns:
-        :class:`RunSummary` of numpy arrays (B,).
-    """
-    streams = np.asarray(streams)
-    seed_index = np.asarray(seed_index)
-    b = seed_index.shape[0]
-    outs = []
-    for lo in range(0, b, RUN_CHUNK):
-        idx = np.minimum(np.arange(lo, lo + RUN_CHUNK), b - 1)
-        part = jax.tree_util.tree_map(lambda x, idx=idx: np.asarray(x)[idx], params)
-        res = _continuous_fn()(streams[seed_index[idx]], part)
-        m = min(RUN_CHUNK, b - lo)
-        outs.append(jax.tree_util.tree_map(lambda y, m=m: np.asarray(y)[:m], res))
-        if progress is not None:
-            progress.update(m)
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
-
-
 def grid_params(scene: Scene, orders, lambdas, speeds, n_seeds: int, dtype=None):
     """Flat batch over order x lambda x speed x seed.
 
@@ -119,8 +58,6 @@ def grid_params(scene: Scene, orders, lambdas, speeds, n_seeds: int, dtype=None)
         params (batched :class:`Params`), and a dict of the (B,) index columns
         ``order``, ``lambda``, ``belt_speed_mm_s``, ``seed``.
     """
-    from .bounds import stack_params
-
     dtype = dtype or _dtype()
     base = {o: make_params(scene, o, dtype=dtype) for o in orders}
     o_i, l_i, v_i, s_i = np.meshgrid(np.arange(len(orders)), np.arange(len(lambdas)),
@@ -143,8 +80,6 @@ def grid_params(scene: Scene, orders, lambdas, speeds, n_seeds: int, dtype=None)
 
 def stream_layouts(scene: Scene, seed: int, n_seeds: int, n_beats: int, dtype=None):
     """(S, K, N, 2): one continuous stream per ``fold_in(PRNGKey(seed), s)``."""
-    from ..model.layouts import random_layouts
-
     return np.asarray(random_layouts(jax.random.PRNGKey(seed), scene, n_seeds, n_beats, stream=True,
                                      dtype=dtype or _dtype()))
 
@@ -152,14 +87,10 @@ def stream_layouts(scene: Scene, seed: int, n_seeds: int, n_beats: int, dtype=No
 def lambda_grid(scene: Scene, lambdas, speeds, n_beats: int, n_seeds: int, seed: int,
                 orders=ORDERS, progress: bool = False):
     """Exact continuous greedy runs over the grid; one row per run (pandas)."""
-    import pandas as pd
-
-    from .bounds import _bar
-
     streams = stream_layouts(scene, seed, n_seeds, n_beats)
     params, cols = grid_params(scene, tuple(orders), lambdas, speeds, n_seeds)
-    bar = _bar(len(cols["seed"]), "lambda grid", progress)
-    res = continuous_runs(streams, cols["seed"], params, progress=bar)
+    bar = progress_bar(len(cols["seed"]), "lambda grid", progress)
+    res = continuous_runs(streams, cols["seed"], params, "greedy", progress=bar.update)
     bar.close()
     df = pd.DataFrame(cols)
     df["strategy"] = ["GRS" + ORDER_TAG[o] for o in df["order"]]
@@ -173,8 +104,6 @@ def matching_speeds(runs):
     """Matching speed per (strategy, lambda, seed): the largest grid speed below the
     first grid speed with a miss (the largest speed if none misses; NaN if the slowest
     misses)."""
-    import pandas as pd
-
     rows = []
     for (strat, lam, seed), g in runs.groupby(["strategy", "lambda", "seed"], sort=True):
         g = g.sort_values("belt_speed_mm_s")
@@ -220,255 +149,8 @@ def best_lambda(table, strategy: str):
 
 
 # ---------------------------------------------------------------------------------
-# the differentiable surrogate
+# the gradient tuner (the engine's soft step)
 # ---------------------------------------------------------------------------------
-class SoftCarry(NamedTuple):
-    """State of the relaxed beat (N items).
-
-    Fields:
-        t: () clock, s (an expectation under the soft choices).
-        robot_xy: (2,) robot position (always the last slot: it does not depend on the choice).
-        avail: (N,) availability mass of each item in [0, 1] (1: pending, 0: taken or lost).
-        lost: () lost mass so far (items).
-    """
-
-    t: Any
-    robot_xy: Any
-    avail: Any
-    lost: Any
-
-
-def _soft_reach(t, robot_xy, x0, y0, params, reach_scale_mm):
-    """Item x at t, entry mask, and a smooth "still reachable" weight in (0, 1).
-
-    The margin is the inequality of :func:`deltasort_jax.model.motion.reachable`
-    (``x - x_min - v T(|(x_min, y) - P|)``, mm); its logistic with scale
-    ``reach_scale_mm`` tends to the exact step as the scale goes to 0.
-    """
-    x = x0 - params.belt_speed_mm_s * t
-    d_star = jnp.sqrt((params.x_min_mm - robot_xy[0]) ** 2 + (y0 - robot_xy[1]) ** 2)
-    margin = (x - params.x_min_mm) - params.belt_speed_mm_s * move_duration(d_star, params)
-    p_ok = jax.nn.sigmoid(margin / reach_scale_mm)
-    gap = jnp.maximum(x0 - params.x_max_mm, 0.0)
-    v = params.belt_speed_mm_s
-    entry = jnp.where(gap > 0, gap / jnp.where(v > 0, v, 1.0) + jnp.where(v > 0, 0.0, jnp.inf), 0.0)
-    entered = (x <= params.x_max_mm) | (t >= entry)
-    return x, entered, p_ok, entry
-
-
-def capped_softmin(cost, avail, cand, temperature, iterations: int = 60):
-    """Soft choice of one unit of mass among items with capacities (entropic, capped).
-
-    Solves ``r = argmin_{0 <= r <= avail, sum r = m} <r, cost> - T H(r)`` with
-    ``m = min(1, sum avail)``: ``r_j = min(avail_j, exp((tau - cost_j) / T))`` with the
-    threshold ``tau`` found by bisection. Its gradient comes from the implicit
-    function theorem (one Newton step whose value is exactly zero), not from the
-    bisection. As ``T -> 0`` with 0/1 capacities, ``r`` is the indicator of the
-    masked argmin (the exact policy's pick).
-
-    Args:
-        cost: (N,) eq. 11 cost, mm.  avail: (N,) capacities in [0, 1].
-        cand: (N,) bool, the candidates.  temperature: () mm.
-    Returns:
-        (N,) r >= 0, zero off ``cand``, summing to ``min(1, sum avail[cand])``.
-    """
-    dtype = cost.dtype
-    a = jnp.where(cand, avail, 0.0)
-    target = jnp.minimum(1.0, jnp.sum(a))
-    log_a = jnp.log(jnp.where(cand & (a > 0), a, 1.0))
-    c = jnp.where(cand, cost, 0.0)
-    n = cost.shape[0]
-
-    def mass(tau):
-        logr = jnp.minimum(log_a, (tau - c) / temperature)
-        return jnp.where(cand & (a > 0), jnp.exp(logr), 0.0)
-
-    c_sg = jax.lax.stop_gradient(c)
-    big = jnp.asarray(1e30, dtype)
-    lo0 = jnp.min(jnp.where(cand, c_sg, big)) + jax.lax.stop_gradient(temperature) * (
-        jnp.log(jnp.maximum(jax.lax.stop_gradient(target), 1e-30)) - math.log(n))
-    hi0 = jnp.max(jnp.where(cand, c_sg, -big))
-
-    def bisect(_, b):
-        lo, hi = b
-        mid = 0.5 * (lo + hi)
-        under = jnp.sum(jax.lax.stop_gradient(mass(mid))) < jax.lax.stop_gradient(target)
-        return jnp.where(under, mid, lo), jnp.where(under, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, iterations, bisect, (lo0, hi0))
-    tau0 = jax.lax.stop_gradient(0.5 * (lo + hi))
-    r0 = mass(tau0)
-    # d tau / d(cost, avail) by the implicit function theorem: F(tau) = sum r - target = 0,
-    # dF/dtau = sum of the uncapped r / T (entries at the cap boundary count as uncapped)
-    free = cand & (a > 0) & ((tau0 - c) / temperature <= log_a + 1e-9)
-    slope = jax.lax.stop_gradient(jnp.sum(jnp.where(free, r0, 0.0)) / temperature)
-    safe_slope = jnp.where(slope > 0, slope, 1.0)
-    corr = jnp.where(slope > 0, (jnp.sum(r0) - target) / safe_slope, 0.0)
-    tau = tau0 - (corr - jax.lax.stop_gradient(corr))  # value tau0, gradient of the root
-    r = mass(tau)
-    total = jnp.sum(r)
-    return jnp.minimum(r * (target / jnp.where(total > 0, total, 1.0)), a)
-
-
-def soft_beat_step(carry: SoftCarry, slot_xy, *, x0, y0, params, temperature, reach_scale_mm,
-                   eps: float = 1e-6, intercept_iterations: int = 3):
-    """One relaxed step of :func:`deltasort_jax.engine.simulate.beat_step` (greedy policy).
-
-    Differences from the exact step, all of which vanish as ``temperature`` and
-    ``reach_scale_mm`` go to 0: items are lost with weight ``1 - p_ok`` (logistic of
-    the reachability margin) instead of all-or-nothing; the pick is a distribution
-    ``w = softmax(-L / temperature)`` over available items, capped by their mass
-    (``L`` = eq. 11, via :func:`deltasort_jax.engine.policies.greedy_cost`) instead of the
-    argmin; the clock
-    advances by the ``w``-expected step duration (eq. 9 interception, dwells, place
-    move: the same motion-law functions); each item's availability shrinks by ``w``.
-    An item counts as pending while its mass exceeds ``eps``. The choice
-    ``w = capped_softmin(L, avail)`` moves exactly one unit of mass per filled slot
-    (no item gives more than it has), so mass is conserved: taken + lost + pending =
-    N at all times.
-
-    Args:
-        carry: :class:`SoftCarry`.
-        slot_xy: (2,) slot B_i.
-        x0, y0: (N,) item positions at t = 0, mm.
-        temperature: () softmin temperature, mm (the unit of eq. 11's cost).
-        reach_scale_mm: () logistic scale of the reachability margin, mm.
-    Returns:
-        (new carry, expected step duration in s (0 if the slot stays empty)).
-    """
-    # 1. soft losses at the decision time
-    _, entered, p_ok, entry = _soft_reach(carry.t, carry.robot_xy, x0, y0, params, reach_scale_mm)
-    lost_now = carry.avail * (1.0 - p_ok)
-    avail = carry.avail - lost_now
-    lost = carry.lost + jnp.sum(lost_now)
-    # 2. nothing entered yet: wait for the first pending item (as the exact step)
-    pending = avail > eps
-    first_entry = jnp.min(jnp.where(pending, entry, jnp.inf))
-    must_wait = ~(pending & entered).any() & pending.any() & jnp.isfinite(first_entry)
-    t = jnp.where(must_wait, jnp.maximum(carry.t, jnp.where(jnp.isfinite(first_entry), first_entry, 0.0)),
-                  carry.t)
-    x, entered, p_ok2, _ = _soft_reach(t, carry.robot_xy, x0, y0, params, reach_scale_mm)
-    lost_wait = jnp.where(must_wait, avail * (1.0 - p_ok2), 0.0)
-    avail = avail - lost_wait
-    lost = lost + jnp.sum(lost_wait)
-    cand = (avail > eps) & entered
-    has = cand.any()
-    # 3. soft choice: capped softmin of eq. 11 over the available items
-    view = StepView(x=x, y=y0, robot_xy=carry.robot_xy, slot_xy=slot_xy, priority=jnp.zeros_like(x))
-    w = capped_softmin(greedy_cost(view, params), avail, cand, temperature)
-    # durations of every candidate pick (eq. 9, dwells, place move)
-    tau = intercept_time(carry.robot_xy, jnp.stack([x, y0]), params, iterations=intercept_iterations)
-    pick_x = x - params.belt_speed_mm_s * tau
-    d2 = jnp.sqrt((slot_xy[0] - pick_x) ** 2 + (slot_xy[1] - y0) ** 2)
-    dur = tau + params.pick_dwell_s + move_duration(d2, params) + params.place_dwell_s
-    step = jnp.where(has, jnp.sum(w * jnp.where(cand, dur, 0.0)), 0.0)
-    new = SoftCarry(
-        t=t + step,
-        robot_xy=jnp.where(has, slot_xy, carry.robot_xy),
-        avail=jnp.where(has, jnp.maximum(avail - w, 0.0), avail),
-        lost=lost,
-    )
-    return new, step
-
-
-def soft_simulate_beat(items_xy, params, temperature, reach_scale_mm, t0=0.0, robot_xy=None):
-    """Relaxed :func:`deltasort_jax.engine.simulate.simulate_beat` (greedy): ``lax.scan`` of
-    :func:`soft_beat_step` over the slots.
-
-    Returns:
-        (beat_time_s, t_end_s, robot_xy (2,), lost mass incl. mass left at the end).
-    """
-    dtype = params.belt_speed_mm_s.dtype
-    items_xy = jnp.asarray(items_xy, dtype)
-    n = items_xy.shape[0]
-    robot_xy = params.start_xy_mm if robot_xy is None else robot_xy
-    t0 = jnp.asarray(t0, dtype)
-    carry = SoftCarry(t=t0, robot_xy=jnp.asarray(robot_xy, dtype), avail=jnp.ones(n, dtype),
-                      lost=jnp.zeros((), dtype))
-    step = functools.partial(soft_beat_step, x0=items_xy[:, 0], y0=items_xy[:, 1], params=params,
-                             temperature=temperature, reach_scale_mm=reach_scale_mm)
-    carry, _ = jax.lax.scan(step, carry, params.slots_mm)
-    lost = carry.lost + jnp.sum(carry.avail)  # mass still pending at the end is lost
-    return carry.t - t0, carry.t, carry.robot_xy, lost
-
-
-def soft_simulate_run(layout_xy, params, temperature, reach_scale_mm, mode: str = "continuous"):
-    """Relaxed :func:`deltasort_jax.engine.simulate.simulate_run` (greedy).
-
-    Returns:
-        beat_time_s (K,), t_end_s (K,), lost (K,) lost mass per beat.
-    """
-    dtype = params.belt_speed_mm_s.dtype
-    layout_xy = jnp.asarray(layout_xy, dtype)
-    if mode == "single":
-        bt, te, _, lost = jax.vmap(lambda xy: soft_simulate_beat(xy, params, temperature, reach_scale_mm))(
-            layout_xy)
-        return bt, te, lost
-
-    def one(carry, xy):
-        t, robot = carry
-        bt, te, robot, lost = soft_simulate_beat(xy, params, temperature, reach_scale_mm, t, robot)
-        return (te, robot), (bt, te, lost)
-
-    init = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype))
-    _, (bt, te, lost) = jax.lax.scan(one, init, layout_xy)
-    return bt, te, lost
-
-
-def surrogate_objective(log_lam, streams, params, temperature, reach_scale_mm, miss_penalty_s):
-    """Per-run surrogate objective: mean beat time + miss_penalty_s * lost items per beat, s.
-
-    Args:
-        log_lam: (B,) log lambda of each run.
-        streams: (B, K, N, 2) stream layouts.
-        params: :class:`Params` batched over B (lambda is replaced by exp(log_lam)).
-    Returns:
-        (B,) s.
-    """
-    def one(ll, xy, p):
-        p = p._replace(lam=jnp.exp(ll))
-        bt, te, lost = soft_simulate_run(xy, p, temperature, reach_scale_mm)
-        k = bt.shape[0]
-        return te[-1] / k + miss_penalty_s * jnp.sum(lost) / k
-
-    return jax.vmap(one)(log_lam, streams, params)
-
-
-@functools.cache
-def _surrogate_jvp_fn():
-    from .bounds import analysis_jit
-
-    def value_and_slope(log_lam, streams, params, temperature, reach_scale_mm, miss_penalty_s):
-        f = lambda ll: surrogate_objective(ll, streams, params, temperature, reach_scale_mm, miss_penalty_s)
-        return jax.jvp(f, (log_lam,), (jnp.ones_like(log_lam),))
-
-    return analysis_jit(value_and_slope)
-
-
-def surrogate_value_and_grad(theta, order_index, streams, params, temperature, reach_scale_mm,
-                             miss_penalty_s, n_orders: int):
-    """Mean surrogate objective per order and its derivative in theta = log lambda.
-
-    Run r depends only on ``theta[order_index[r]]``, so one forward-mode pass with
-    tangent 1 for every run gives each run's derivative in its own order's theta
-    (forward mode: no stored residuals and a third of the reverse-mode compile time).
-
-    Args:
-        theta: (n_orders,) log lambda.  order_index: (B,) int, each run's order.
-        streams: (B, K, N, 2).  params: batched over B.
-    Returns:
-        objective (n_orders,) s and gradient (n_orders,) s per unit of log lambda.
-    """
-    order_index = np.asarray(order_index)
-    vals, slopes = _surrogate_jvp_fn()(jnp.asarray(theta)[order_index], streams, params, temperature,
-                                       reach_scale_mm, miss_penalty_s)
-    vals, slopes = np.asarray(vals, np.float64), np.asarray(slopes, np.float64)
-    counts = np.bincount(order_index, minlength=n_orders)
-    obj = np.bincount(order_index, vals, minlength=n_orders) / counts
-    grad = np.bincount(order_index, slopes, minlength=n_orders) / counts
-    return obj, grad
-
-
 def tune_lambda(scene: Scene, streams, speeds_per_order, lam0: float, steps: int, seed_count: int,
                 lr: float = 0.15, temp_start_mm: float = 20.0, temp_end_mm: float = 0.5,
                 reach_start_mm: float = 5.0, reach_end_mm: float = 0.5, miss_penalty_s: float = 2.0,
@@ -483,10 +165,6 @@ def tune_lambda(scene: Scene, streams, speeds_per_order, lam0: float, steps: int
     Returns:
         (final lambda per order dict, trajectory rows list of dicts).
     """
-    import optax
-
-    from .bounds import _bar, stack_params
-
     if lam0 <= 0:
         raise ValueError(f"lam0 must be > 0 (the tuner works on log lambda), got {lam0}")
     if steps < 1:
@@ -507,7 +185,7 @@ def tune_lambda(scene: Scene, streams, speeds_per_order, lam0: float, steps: int
     opt = optax.adam(lr)
     state = opt.init(theta)
     traj = []
-    bar = _bar(steps, "tune lambda", progress)
+    bar = progress_bar(steps, "tune lambda", progress)
     for k in range(steps):
         frac = k / max(steps - 1, 1)
         temp = temp_start_mm * (temp_end_mm / temp_start_mm) ** frac
@@ -581,8 +259,6 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         grid_best[o] = best_lambda(table, strat)
     lam0 = sc.lambda_ if sc.lambda_ > 0 else 100.0
     lam_opt, traj = tune_lambda(sc, streams, tune_speeds, lam0, n_steps, min(n_seeds, 2), progress=progress)
-    import pandas as pd
-
     pd.DataFrame(traj).to_csv(out / "lambda_tuning.csv", index=False, float_format="%.6g")
     t_tune = time.perf_counter() - t_start - t_grid
 
@@ -632,7 +308,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         "scene": sc.name, "seed": seed, "quick": quick, "beats_per_run": n_beats, "streams": n_seeds,
         "lambdas": list(lams), "speeds_mm_s": [float(v) for v in spd], "tuner_steps": n_steps,
         "results": exact, "matching_speed_range_over_lambda": spread,
-        "paper_matching_speed_mm_s": {"GRS1NC": 7.41, "GRS1": 7.5, "GRS2NC": 7.72, "GRS2": 8.0},
+        "paper_matching_speed_mm_s": {s: PAPER_MATCHING_SPEED[s] for s in TUNED_STRATEGIES},
         "wall_s": {"grid": round(t_grid, 2), "tuner": round(t_tune, 2),
                    "total": round(time.perf_counter() - t_start, 2)},
     }

@@ -1,0 +1,101 @@
+"""Permutation operators of the GA, on one individual (``vmap`` them at the call site).
+
+An individual is a permutation ``perm`` (N,) of a beat's items: ``perm[r]`` is the
+item picked at rank ``r``. The paper does not name its operators (``docs/model.md``,
+the open parameters); these are the textbook ones: tournament selection, order
+crossover (OX1, Davis), partially mapped crossover (PMX, Goldberg & Lingle), swap and
+inversion mutation. :mod:`deltasort_jax.baselines.ga_reference` has NumPy twins
+(the tests check they agree).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+
+def ranks_of(perm):
+    """rank[perm[r]] = r: the ``priority`` array of the ``order`` policy. (N,) int32."""
+    n = perm.shape[-1]
+    return jnp.zeros(n, jnp.int32).at[perm].set(jnp.arange(n, dtype=jnp.int32))
+
+
+def _ordered(a, b):
+    return jnp.minimum(a, b), jnp.maximum(a, b)
+
+
+def ox1(p1, p2, a, b):
+    """Order crossover (OX1, Davis 1985).
+
+    The child keeps ``p1[a..b]`` in place; the other positions, from ``b + 1`` on
+    (wrapping), take the genes of ``p2`` read from ``b + 1`` on (wrapping) that are not
+    in the kept segment, in that order.
+
+    Args:
+        p1, p2: (N,) permutations.
+        a, b: () cut points in [0, N), either order (the segment is [min, max]).
+    Returns:
+        (N,) permutation.
+    """
+    n = p1.shape[0]
+    a, b = _ordered(a, b)
+    pos = jnp.arange(n)
+    in_seg = (pos >= a) & (pos <= b)
+    gene_kept = jnp.zeros(n, bool).at[p1].set(in_seg)
+    order = (b + 1 + pos) % n  # positions from b + 1, wrapping
+    p2r = p2[order]
+    take = ~gene_kept[p2r]
+    slot = jnp.cumsum(take) - 1  # rank among the genes taken from p2
+    taken = jnp.zeros(n, p1.dtype).at[jnp.where(take, slot, n)].set(p2r, mode="drop")
+    # the first N - L positions of `order` are exactly those outside [a, b]
+    vals = jnp.where(pos < n - (b - a + 1), taken, p1[order])
+    return jnp.zeros(n, p1.dtype).at[order].set(vals)
+
+
+def pmx(p1, p2, a, b):
+    """Partially mapped crossover (PMX, Goldberg & Lingle 1985).
+
+    The child keeps ``p1[a..b]``; every other position ``i`` takes ``g = p2[i]``,
+    mapped through the segment while it collides (``g <- p2[pos_in_p1(g)]`` while
+    ``g`` is in ``p1[a..b]``). The chains are followed by pointer doubling.
+
+    Args / Returns: as :func:`ox1`.
+    """
+    n = p1.shape[0]
+    a, b = _ordered(a, b)
+    pos = jnp.arange(n)
+    in_seg = (pos >= a) & (pos <= b)
+    pos1 = ranks_of(p1)  # position of each gene in p1
+    step = jnp.where(in_seg[pos1], p2[pos1], pos).astype(p1.dtype)  # one mapping step; fixed outside
+    for _ in range(max(1, math.ceil(math.log2(n)))):  # step^(2^k): chains are shorter than N
+        step = step[step]
+    return jnp.where(in_seg, p1, step[p2]).astype(p1.dtype)
+
+
+def swap_mutation(perm, i, j):
+    """Swap the genes at positions ``i`` and ``j`` (a no-op if equal)."""
+    return perm.at[i].set(perm[j]).at[j].set(perm[i])
+
+
+def inversion_mutation(perm, a, b):
+    """Reverse the segment ``perm[min(a,b) .. max(a,b)]``."""
+    a, b = _ordered(a, b)
+    pos = jnp.arange(perm.shape[0])
+    return perm[jnp.where((pos >= a) & (pos <= b), a + b - pos, pos)]
+
+
+def tournament(draws, fitness):
+    """Tournament selection: the fittest of each group of drawn individuals.
+
+    Args:
+        draws: (..., T) int population indices, one group of T draws per tournament
+            (drawn with replacement by the caller).
+        fitness: (P,) fitness of the population (lower is fitter).
+    Returns:
+        (...) int the winner of each tournament (the first drawn among equals).
+    """
+    return jnp.take_along_axis(draws, jnp.argmin(fitness[draws], axis=-1)[..., None], axis=-1)[..., 0]
+
+
+CROSSOVER_FNS = {"ox1": ox1, "pmx": pmx}

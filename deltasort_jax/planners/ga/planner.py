@@ -1,0 +1,236 @@
+"""The GA planner (the paper's GES1 / GES2): init / ask / tell and the planning of one beat.
+
+* **Fitness** is the engine's own beat simulation, nothing else:
+  :func:`deltasort_jax.engine.simulate.simulate_beat` with the ``order`` policy and
+  ``priority = rank`` (``rank[perm[r]] = r``): at each slot the first item of the
+  plan that is still available is picked, with the conveyor moving, interception
+  (eq. 9) and lost items included. ``fitness = beat time + miss_penalty_s * misses``
+  (minimised), so a plan that loses an item is penalised, never silently accepted.
+* **Shape** after evosax: :func:`init` / :func:`ask` / :func:`tell` with explicit keys,
+  the static :class:`~deltasort_jax.planners.ga.config.GASizes` and the traced
+  :class:`~deltasort_jax.planners.ga.config.GAParams`, and the small :class:`GAState`;
+  generations run inside ``lax.scan``; one beat is planned by the pure
+  :func:`plan_beat`. :func:`plan` is the same as a
+  :class:`deltasort_jax.planners.base.Planner` (priority ranks + aux), through which
+  :func:`deltasort_jax.planners.base.plan_run` plans whole layouts.
+* **Cost.** ``pop_size + generations * (pop_size - elite)`` beat simulations per beat
+  (29 500 at the paper's sizes), each a 60-step scan. A generation's children are
+  simulated together as one plan batch of the beat (:func:`population_fitness`:
+  ``priority`` (N, P), item-major, so the per-step reductions run across contiguous
+  plans and the reachability test is one comparison with the beat's shared deadline
+  table); the elites' fitness is carried over, single beats skip the simulator's
+  waiting pass (``wait=False``: all items are inside the workspace at the beat's
+  start), all random numbers of a generation come from one ``jax.random.bits`` call.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ...engine.simulate import simulate_beat
+from ..base import Plan
+from .config import GAParams, GASizes
+from .operators import CROSSOVER_FNS, inversion_mutation, ranks_of, swap_mutation, tournament
+
+
+class GAState(NamedTuple):
+    """What the generation ``lax.scan`` carries (P = pop_size, N = items per beat).
+
+    Fields:
+        population: (P, N) int32 permutations, sorted by fitness after :func:`tell`.
+        fitness: (P,) fitness of ``population`` (s; +inf before evaluation).
+        best_member: (N,) int32 best permutation seen so far.
+        best_fitness: () its fitness, s.
+        generation: () int32 number of :func:`tell` calls so far.
+    """
+
+    population: Any
+    fitness: Any
+    best_member: Any
+    best_fitness: Any
+    generation: Any
+
+
+def _below(bits, n):
+    """Integers uniform in [0, n) from uint32 bits (modulo bias < n / 2^32)."""
+    return (bits % jnp.uint32(n)).astype(jnp.int32)
+
+
+def _unit(bits):
+    """Floats uniform in [0, 1) from uint32 bits (24-bit resolution)."""
+    return (bits >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
+
+
+# ---------------------------------------------------------------------------------
+# init / ask / tell (evosax shape)
+# ---------------------------------------------------------------------------------
+def init(key, n_items: int, config: GASizes, seeds=None, dtype=jnp.float32) -> GAState:
+    """Initial state: ``pop_size`` uniform random permutations (argsort of random
+    bits), the first rows replaced by ``seeds`` (S, N) if given. Fitness (``dtype``)
+    is +inf until :func:`tell`."""
+    bits = jax.random.bits(key, (config.pop_size, n_items), jnp.uint32)
+    pop = jnp.argsort(bits, axis=1, stable=True).astype(jnp.int32)
+    if seeds is not None:
+        pop = pop.at[: seeds.shape[0]].set(seeds.astype(jnp.int32))
+    return GAState(
+        population=pop,
+        fitness=jnp.full(config.pop_size, jnp.inf, dtype),
+        best_member=pop[0],
+        best_fitness=jnp.array(jnp.inf, dtype),
+        generation=jnp.array(0, jnp.int32),
+    )
+
+
+def ask(key, state: GAState, config: GASizes, ga_params: GAParams):
+    """The next population (P, N): the ``elite`` best of ``state`` (rows 0 .. elite-1,
+    unchanged) and ``P - elite`` children.
+
+    Each child: two tournament winners (``tournament_size`` draws each, with
+    replacement, the fittest wins), crossover with probability ``crossover_rate``
+    (else a copy of the first winner), then a swap with probability ``swap_rate`` and
+    an inversion with probability ``inversion_rate`` (the rates of ``ga_params``,
+    traced, compared at float32 precision). All random numbers of a generation come
+    from one ``jax.random.bits`` call (one PRNG kernel to compile). ``state`` must come
+    from :func:`tell` (population sorted by fitness).
+    """
+    pop, fit = state.population, state.fitness
+    npop, n = pop.shape
+    n_child, ts = config.pop_size - config.elite, config.tournament_size
+    bits = jax.random.bits(key, (n_child, 2 * ts + 9), jnp.uint32)
+    winners = tournament(_below(bits[:, : 2 * ts], npop).reshape(n_child, 2, ts), fit)
+    p1, p2 = pop[winners[:, 0]], pop[winners[:, 1]]
+    cut = _below(bits[:, 2 * ts: 2 * ts + 6], n)
+    u = _unit(bits[:, 2 * ts + 6:])
+    rate = lambda r: jnp.asarray(r, u.dtype)
+    cross = jax.vmap(CROSSOVER_FNS[config.crossover])(p1, p2, cut[:, 0], cut[:, 1])
+    child = jnp.where((u[:, 0] < rate(ga_params.crossover_rate))[:, None], cross, p1)
+    swapped = jax.vmap(swap_mutation)(child, cut[:, 2], cut[:, 3])
+    child = jnp.where((u[:, 1] < rate(ga_params.swap_rate))[:, None], swapped, child)
+    inverted = jax.vmap(inversion_mutation)(child, cut[:, 4], cut[:, 5])
+    child = jnp.where((u[:, 2] < rate(ga_params.inversion_rate))[:, None], inverted, child)
+    return jnp.concatenate([pop[: config.elite], child], axis=0)
+
+
+def tell(population, fitness, state: GAState) -> GAState:
+    """Take the evaluated population: sort it by fitness (NaN -> +inf, stable) and
+    update the best member seen so far."""
+    fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
+    order = jnp.argsort(fitness, stable=True)
+    pop, fit = population[order], fitness[order]
+    better = fit[0] < state.best_fitness
+    return GAState(
+        population=pop,
+        fitness=fit,
+        best_member=jnp.where(better, pop[0], state.best_member),
+        best_fitness=jnp.where(better, fit[0], state.best_fitness).astype(fit.dtype),
+        generation=state.generation + 1,
+    )
+
+
+# ---------------------------------------------------------------------------------
+# fitness and planning of one beat
+# ---------------------------------------------------------------------------------
+def _fitness(res, ga_params: GAParams):
+    """Beat time plus ``miss_penalty_s`` per lost item, of a simulated plan (batch)."""
+    dtype = res.beat_time_s.dtype
+    return res.beat_time_s + jnp.asarray(ga_params.miss_penalty_s, dtype) * res.misses.astype(dtype)
+
+
+def plan_fitness(perm, items_xy, params, config: GASizes, ga_params: GAParams, t0=0.0, robot_xy=None,
+                 wait: bool = True):
+    """Fitness of one plan: the simulated beat time plus ``miss_penalty_s`` per lost item.
+
+    Args:
+        perm: (N,) item index per pick rank.
+        items_xy: (N, 2) items at t = 0 of the run's clock, mm.
+        params: :class:`deltasort_jax.model.scene.Params` (unbatched).
+        config: :class:`GASizes` (its ``unroll``).
+        ga_params: :class:`GAParams` (its ``miss_penalty_s``).
+        t0: () when the beat starts, s.
+        robot_xy: (2,) robot position at t0, mm (default ``params.start_xy_mm``).
+        wait: static; ``False`` skips the simulator's waiting pass (valid when every
+            item is inside the workspace at ``t0``: single beats).
+    Returns:
+        () fitness in s (the params' float dtype).
+    """
+    res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks_of(perm),
+                        unroll=config.unroll, wait=wait)
+    return _fitness(res, ga_params)
+
+
+def population_fitness(population, items_xy, params, config: GASizes, ga_params: GAParams, t0=0.0,
+                       robot_xy=None, wait: bool = True):
+    """:func:`plan_fitness` of every plan of a population (P, N) -> (P,), in one
+    plan-batched simulation of the beat (:func:`deltasort_jax.engine.simulate.simulate_beat`
+    with ``priority`` (N, P): the plans share the beat's tables and the per-step
+    reductions run across contiguous plans). The same numbers as ``vmap(plan_fitness)``,
+    up to the rounding of the reachability test (:class:`deltasort_jax.engine.simulate.BeatTables`).
+    """
+    ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
+    res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
+                        unroll=config.unroll, wait=wait)
+    return _fitness(res, ga_params)
+
+
+def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None, wait: bool = True):
+    """(2, N) seed plans: the FS order (identity: items are numbered by x ascending)
+    and the greedy (eq. 11) pick sequence, its lost items appended by index."""
+    n = items_xy.shape[0]
+    res = simulate_beat(items_xy, params, "greedy", t0, robot_xy, wait=wait)
+    item = res.events.item  # (N,) per slot, -1 where the slot stayed empty
+    rank = jnp.arange(n, 2 * n)  # items never picked go after all picked ones
+    rank = rank.at[jnp.where(item >= 0, item, n)].set(jnp.arange(n), mode="drop")
+    return jnp.stack([jnp.arange(n), jnp.argsort(rank)]).astype(jnp.int32)
+
+
+def plan_beat(key, items_xy, params, config: GASizes, ga_params: GAParams, t0=0.0, robot_xy=None,
+              wait: bool = True):
+    """Plan one beat with the GA. Pure; ``config`` static, ``ga_params`` traced; vmap it
+    over beats / keys (or over ``ga_params``).
+
+    Args:
+        key: PRNG key.
+        items_xy: (N, 2) item positions at t = 0 of the run's clock, mm.
+        params: :class:`deltasort_jax.model.scene.Params` (unbatched).
+        config: :class:`GASizes` (a :class:`GAConfig` also works: only its sizes are read).
+        ga_params: :class:`GAParams` (rates and miss penalty).
+        t0: () when the beat starts, s.
+        robot_xy: (2,) robot position at t0, mm (default ``params.start_xy_mm``).
+        wait: static; ``False`` when every item is inside the workspace at ``t0`` (single
+            beats): the simulator then skips its waiting pass (faster, same result).
+    Returns:
+        perm (N,) int32 item index per pick rank, best_fitness () s, and
+        history (generations,) best-so-far fitness after each generation, s.
+    """
+    n = items_xy.shape[0]
+    keys = jax.random.split(key, config.generations + 1)  # [init, generation 1 .. G]
+    fitness_of = lambda pop: population_fitness(pop, items_xy, params, config, ga_params, t0, robot_xy, wait)
+    seeds = heuristic_seeds(items_xy, params, t0, robot_xy, wait) if config.seed_heuristics else None
+    state = init(keys[0], n, config, seeds, params.belt_speed_mm_s.dtype)
+    state = tell(state.population, fitness_of(state.population), state)
+    elite = config.elite
+
+    def generation(state, k):
+        pop = ask(k, state, config, ga_params)
+        # the elites are unchanged: carry their fitness, evaluate the children only
+        fit = jnp.concatenate([state.fitness[:elite], fitness_of(pop[elite:])])
+        state = tell(pop, fit, state)
+        return state, state.best_fitness
+
+    state, history = jax.lax.scan(generation, state, keys[1:])
+    return state.best_member, state.best_fitness, history
+
+
+def plan(key, items_xy, params, config: GASizes, ga_params: GAParams, *, t0=0.0, robot_xy=None,
+         wait: bool = True) -> Plan:
+    """:func:`plan_beat` in the :class:`deltasort_jax.planners.base.Planner` form.
+
+    Returns:
+        :class:`~deltasort_jax.planners.base.Plan`: ``priority`` (N,) int32 rank of each
+        item, ``fitness`` () s, ``aux`` ``{"perm": (N,) int32, "history": (generations,) s}``.
+    """
+    perm, fitness, history = plan_beat(key, items_xy, params, config, ga_params, t0, robot_xy, wait)
+    return Plan(ranks_of(perm), fitness, {"perm": perm, "history": history})

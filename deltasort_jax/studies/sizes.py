@@ -1,0 +1,59 @@
+"""Every sample size of the studies, in one table: the full reproduction, ``--quick``,
+and the test suite's (tests pass these sizes directly; the CLI has no hidden modes).
+
+``SIZES[profile][study]`` holds the keyword arguments of that study's ``run``;
+``GA[profile]`` the GA sizes (population and generations) its GES runs use. Chunk
+widths are fixed per profile (``CHUNKS``) so that different sample sizes share their
+compiled programs.
+"""
+
+from __future__ import annotations
+
+PROFILES = ("full", "quick", "test")
+
+SIZES: dict[str, dict[str, dict]] = {
+    # the paper's protocol with statistics: <= 15 min on 2 cores
+    "full": {
+        "table2": {"beats": 1000, "protocol_beats": 10, "ges_beats": 1000},
+        "table3": {"beats": 1000},
+        "table4": {"seeds": 200, "beats": 50},
+        "matching_speed": {"seeds": 200, "beats": 50, "iters": 10, "grid_seeds": 16, "grid_step": 0.1,
+                           "bt_beats": 1000},
+    },
+    # small samples: <= 90 s on 2 cores
+    "quick": {
+        "table2": {"beats": 128, "protocol_beats": 10, "ges_beats": 4},
+        "table3": {"beats": 128},
+        "table4": {"seeds": 16, "beats": 50},
+        "matching_speed": {"seeds": 16, "beats": 50, "iters": 8, "grid_seeds": 4, "grid_step": 0.5,
+                           "bt_beats": 128},
+    },
+    # the test suite's end-to-end pipeline
+    "test": {
+        "table2": {"beats": 12, "protocol_beats": 10, "ges_beats": 2},
+        "table3": {"beats": 8},
+        "table4": {"seeds": 4, "beats": 6},
+        "matching_speed": {"seeds": 4, "beats": 6, "iters": 4, "grid_seeds": 2, "grid_step": 2.0,
+                           "bt_beats": 12},
+    },
+}
+
+# GA sizes of each profile (the paper's 100 x 300 in full; compile time does not
+# depend on the generations)
+GA: dict[str, dict] = {
+    "full": {},
+    "quick": {"pop_size": 20, "generations": 20, "unroll": 1},
+    "test": {"pop_size": 6, "generations": 2, "unroll": 1},
+}
+
+# sweep chunk widths (examples per compiled call) of each profile
+CHUNKS: dict[str, dict] = {
+    "full": {"chunk_single": 2048, "chunk_continuous": 200, "chunk_ga": 4},
+    "quick": {"chunk_single": 256, "chunk_continuous": 32, "chunk_ga": 2},
+    "test": {"chunk_single": 256, "chunk_continuous": 32, "chunk_ga": 2},
+}
+
+
+def profile(quick: bool) -> str:
+    """The CLI's profile: ``quick`` or ``full``."""
+    return "quick" if quick else "full"
