@@ -1,5 +1,5 @@
 """Optimal and bounding beat times (deltasort_jax.planners.assignment, the batched
-evaluator deltasort_jax.engine.evaluate, the study deltasort_jax.studies.bounds)."""
+evaluator deltasort_jax.runtime.evaluate, the study deltasort_jax.studies.bounds)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-from deltasort_jax.engine import evaluate
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import load_scene, make_params
 from deltasort_jax.planners import assignment
+from deltasort_jax.runtime import evaluate
 from deltasort_jax.studies import bounds
 
 SCENE = load_scene()

@@ -1,5 +1,5 @@
 """Lambda grid and the softmin surrogate (deltasort_jax.studies.lambda_search, the soft
-step deltasort_jax.engine.soft, the batched runs deltasort_jax.engine.evaluate)."""
+step deltasort_jax.engine.soft, the batched runs deltasort_jax.runtime.evaluate)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ import pandas as pd
 import pytest
 
 from deltasort_jax.engine import soft
-from deltasort_jax.engine.evaluate import continuous_runs, run_summary_fn, stack_params
 from deltasort_jax.engine.simulate import simulate_run_jit
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import load_scene, make_params
+from deltasort_jax.runtime import evaluate
+from deltasort_jax.runtime.evaluate import continuous_runs, run_summary_fn, stack_params
 from deltasort_jax.runtime.parallel import programs_compiled
 from deltasort_jax.studies import lambda_search as ls
 
@@ -64,15 +65,15 @@ def test_surrogate__gradient_in_lambda_is_finite_and_responds_near_the_matching_
     # 8.6 mm/s: the stream outruns the robot, items pass x = 0 and f of eq. 12 is active
     streams = np.stack([_stream(2), _stream(3)])
     params = stack_params([make_params(SCENE, o, 8.6, 100.0, dtype=np.float64) for o in ls.ORDERS])
-    obj, grad = soft.surrogate_value_and_grad(np.log([100.0, 100.0]), np.array([0, 1]), streams, params,
+    obj, grad = evaluate.surrogate_value_and_grad(np.log([100.0, 100.0]), np.array([0, 1]), streams, params,
                                             2.0, 1.0, 2.0, n_orders=2)
     assert np.all(np.isfinite(obj)) and np.all(np.isfinite(grad))
     assert np.any(np.abs(grad) > 0)
     # the forward-mode derivative agrees with a central difference of the same surrogate
     h = 1e-4
-    up, _ = soft.surrogate_value_and_grad(np.log([100.0, 100.0]) + h, np.array([0, 1]), streams, params,
+    up, _ = evaluate.surrogate_value_and_grad(np.log([100.0, 100.0]) + h, np.array([0, 1]), streams, params,
                                         2.0, 1.0, 2.0, n_orders=2)
-    dn, _ = soft.surrogate_value_and_grad(np.log([100.0, 100.0]) - h, np.array([0, 1]), streams, params,
+    dn, _ = evaluate.surrogate_value_and_grad(np.log([100.0, 100.0]) - h, np.array([0, 1]), streams, params,
                                         2.0, 1.0, 2.0, n_orders=2)
     np.testing.assert_allclose(grad, (up - dn) / (2 * h), rtol=0.05, atol=1e-6)
 

@@ -13,9 +13,7 @@ entry time, eq. 9's interception and the move durations of
 :mod:`deltasort_jax.model.motion`. As the temperature and the margin scale go to 0
 the soft run is the exact simulator (tested), and its beat times are differentiable
 in every traced parameter (the lambda study optimises ``log(lambda)`` through
-:func:`surrogate_value_and_grad`).
-
-Batches of runs go through :func:`deltasort_jax.runtime.parallel.batch_apply`.
+:func:`deltasort_jax.runtime.evaluate.surrogate_value_and_grad`, which batches runs).
 """
 
 from __future__ import annotations
@@ -26,13 +24,10 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from ..model.motion import entry_time, intercept_time, move_duration
-from ..runtime.parallel import batch_apply
+from ..model.motion import entry_time, intercept_time, move_duration, reach_margin
 from .policies import StepView, get_policy
 
-RUN_CHUNK = 8  # soft runs per compiled chunk (one fixed width: one program per policy)
 # Newton steps of eq. 9 in the soft step, fewer than the engine's 6: the soft step
 # solves eq. 9 for every item at every slot, and the surrogate only gives the tuner
 # its search direction (every tuned lambda is scored with the exact simulator)
@@ -57,27 +52,10 @@ class SoftCarry(NamedTuple):
     lost: Any
 
 
-def reach_margin_mm(robot_xy, x, y, params):
-    """How far (mm) each item is from its last reachable position: ``x - x_min -
-    v T(S(|(x_min, y) - P|))``, > 0 iff it can still be met before ``x_min`` (the
-    inequality of :func:`deltasort_jax.model.motion.reachable_direct`).
-
-    Args:
-        robot_xy: (2,) robot position P, mm.
-        x, y: (N,) item positions now, mm.
-    Returns:
-        (N,) mm.
-    """
-    # the one call site of the margin: motion.py has it only as a boolean
-    # (reachable_direct); it should expose the margin itself (see the report of issue 9)
-    d_star = jnp.sqrt((params.x_min_mm - robot_xy[0]) ** 2 + (y - robot_xy[1]) ** 2)
-    return (x - params.x_min_mm) - params.belt_speed_mm_s * move_duration(d_star, params)
-
-
 def soft_reach(t, robot_xy, x0, y0, params, reach_scale_mm):
     """Item x at t, entry mask, a smooth "still reachable" weight in (0, 1), entry times.
 
-    The weight is the logistic of :func:`reach_margin_mm` with scale
+    The weight is the logistic of :func:`deltasort_jax.model.motion.reach_margin` with scale
     ``reach_scale_mm``; it tends to the exact step as the scale goes to 0.
 
     Args:
@@ -90,7 +68,7 @@ def soft_reach(t, robot_xy, x0, y0, params, reach_scale_mm):
         (:func:`deltasort_jax.model.motion.entry_time`).
     """
     x = x0 - params.belt_speed_mm_s * t
-    p_ok = jax.nn.sigmoid(reach_margin_mm(robot_xy, x, y0, params) / reach_scale_mm)
+    p_ok = jax.nn.sigmoid(reach_margin(robot_xy, x, y0, params) / reach_scale_mm)
     entry = entry_time(x0, params)
     entered = (x <= params.x_max_mm) | (t >= entry)
     return x, entered, p_ok, entry
@@ -301,48 +279,3 @@ def surrogate_objective(log_lam, stream_xy, params, temperature, reach_scale_mm,
     bt, te, lost = soft_simulate_run(stream_xy, p, temperature, reach_scale_mm, policy=policy)
     k = bt.shape[0]
     return te[-1] / k + miss_penalty_s * jnp.sum(lost) / k
-
-
-@functools.cache
-def _surrogate_slope_fn(policy: str):
-    """Per-run ``fn(log_lam, stream, params, temperature, reach_scale_mm, miss_penalty_s)
-    -> (objective, d objective / d log_lam)`` by forward mode (one object per policy)."""
-
-    def value_and_slope(log_lam, stream_xy, params, temperature, reach_scale_mm, miss_penalty_s):
-        f = lambda ll: surrogate_objective(ll, stream_xy, params, temperature, reach_scale_mm,
-                                           miss_penalty_s, policy)
-        return jax.jvp(f, (log_lam,), (jnp.ones_like(log_lam),))
-
-    return value_and_slope
-
-
-def surrogate_value_and_grad(theta, order_index, streams, params, temperature, reach_scale_mm,
-                             miss_penalty_s, n_orders: int, policy: str = "greedy"):
-    """Mean surrogate objective per order and its derivative in theta = log lambda.
-
-    Run r depends only on ``theta[order_index[r]]``, so each run's forward-mode
-    derivative (tangent 1) is its derivative in its own order's theta (forward mode:
-    no stored residuals and a third of the reverse-mode compile time).
-
-    Args:
-        theta: (n_orders,) log lambda.
-        order_index: (B,) int, each run's order.
-        streams: (B, K, N, 2) each run's stream, mm.
-        params: :class:`deltasort_jax.model.scene.Params` batched over B.
-        temperature, reach_scale_mm, miss_penalty_s: () see :func:`surrogate_objective`.
-        n_orders: number of orders (length of theta).
-        policy: see :func:`soft_beat_step` (static).
-    Returns:
-        objective (n_orders,) s and gradient (n_orders,) s per unit of log lambda.
-    """
-    order_index = np.asarray(order_index)
-    dtype = np.asarray(params.belt_speed_mm_s).dtype
-    log_lam = np.asarray(theta, dtype)[order_index]
-    vals, slopes = batch_apply(_surrogate_slope_fn(policy), (log_lam, np.asarray(streams), params),
-                               (temperature, reach_scale_mm, miss_penalty_s), chunk_size=RUN_CHUNK,
-                               fast_compile=True, min_chunk=RUN_CHUNK, devices=1)
-    vals, slopes = np.asarray(vals, np.float64), np.asarray(slopes, np.float64)
-    counts = np.bincount(order_index, minlength=n_orders)
-    obj = np.bincount(order_index, vals, minlength=n_orders) / counts
-    grad = np.bincount(order_index, slopes, minlength=n_orders) / counts
-    return obj, grad

@@ -402,6 +402,21 @@ def meet_deadline(from_xy, item_x0, item_y, params):
     return jnp.where(gap > 0, gap * inv_v - t_star, -jnp.inf)
 
 
+def reach_margin(from_xy, item_x, item_y, params):
+    """How far (mm) each item is from its last reachable position:
+    ``x - x_min - v T(S(|(x_min, y) - P|))``, > 0 iff it can still be met before
+    ``x_min`` (the inequality of :func:`reachable_direct`, as a distance; the soft
+    step of :mod:`deltasort_jax.engine.soft` takes its logistic).
+
+    Args:
+        from_xy: (2,) robot position P, mm.
+        item_x, item_y: (N,) item positions now, mm.
+    Returns:
+        (N,) mm.
+    """
+    return (item_x - params.x_min_mm) - params.belt_speed_mm_s * _move_time_to_x_min(from_xy, item_y, params)
+
+
 def reachable_direct(from_xy, item_x, item_y, params):
     """:func:`reachable` written as the comparison of move and arrival times."""
     t_star = _move_time_to_x_min(from_xy, item_y, params)

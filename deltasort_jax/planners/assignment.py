@@ -34,8 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..engine.evaluate import broadcast_params, single_beats
 from ..model.motion import contraction_slope, intercept_time, move_duration, reachable
+from ..runtime.evaluate import broadcast_params, single_beats
 from ..runtime.parallel import batch_apply
 
 BIG_S = 1.0e6  # cost of a (slot, item) pair that no schedule can realise, s

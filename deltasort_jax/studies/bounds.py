@@ -20,12 +20,12 @@ import jax
 import numpy as np
 import pandas as pd
 
-from ..engine.evaluate import fs_beats, single_beats, stack_params
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, Scene, load_scene, make_params
 from ..planners import plan_run
 from ..planners.assignment import achievable_schedule, lower_bound, rounding_tol, static_optimum
 from ..planners.ga import GAConfig
+from ..runtime.evaluate import fs_beats, single_beats, stack_params
 from ..runtime.progress import progress_bar
 from . import stats
 from .paper import PAPER_GAINS_PCT

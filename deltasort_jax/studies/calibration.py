@@ -64,12 +64,12 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from ..engine.evaluate import fs_beats, single_beats
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, Scene, load_scene, make_params
 from ..planners.assignment import assign, static_costs
 from ..robot.kinematics import check_points, make_kin
 from ..robot.trajectory import move_peaks, random_beats_peaks
+from ..runtime.evaluate import fs_beats, single_beats
 from ..runtime.parallel import batch_apply
 from ..runtime.progress import progress_bar
 from .paper import PAPER_GAINS_PCT, paper_table

@@ -33,10 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from ..engine.evaluate import BeatSummary, fs_beats, single_beats, stack_params
 from ..model.layouts import random_beats
 from ..model.motion import bow_path_length, bow_point, modified_trapezoid_duration, modified_trapezoid_profile
 from ..model.scene import Params, Scene, load_scene, make_params
+from ..runtime.evaluate import BeatSummary, fs_beats, single_beats, stack_params
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import atomic_write_csv, atomic_write_text
 from .bounds import evaluate_bounds

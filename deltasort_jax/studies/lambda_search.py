@@ -9,7 +9,7 @@ continuous runs of K beats (Table 4's setting).
 * **Grid** (:func:`lambda_grid`): lambda x belt speed x placement order x stream seed,
   all traced :class:`~deltasort_jax.model.scene.Params` fields or batched inputs of ONE
   compiled program (the exact simulator, policy ``greedy``, mode ``continuous``:
-  :func:`deltasort_jax.engine.evaluate.continuous_runs`). lambda = 0 is GRS-NC. Scored
+  :func:`deltasort_jax.runtime.evaluate.continuous_runs`). lambda = 0 is GRS-NC. Scored
   by the matching speed (largest grid speed below the first speed with a miss) and
   the total time of the run.
 * **Gradient tuner** (:func:`tune_lambda`): the same runs through the engine's soft
@@ -33,10 +33,9 @@ import numpy as np
 import optax
 import pandas as pd
 
-from ..engine.evaluate import continuous_runs, stack_params
-from ..engine.soft import surrogate_value_and_grad
 from ..model.layouts import random_layouts
 from ..model.scene import ORDERS, Scene, load_scene, make_params
+from ..runtime.evaluate import continuous_runs, stack_params, surrogate_value_and_grad
 from ..runtime.progress import progress_bar
 from .paper import PAPER_MATCHING_SPEED
 from .strategies import ORDER_TAG

@@ -22,14 +22,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..engine import soft
+from ..engine.simulate import simulate_beat, simulate_run
 from ..model.scene import Params
-from ..runtime.parallel import batch_apply
-from .simulate import simulate_beat, simulate_run
+from .parallel import batch_apply
 
 # examples per compiled chunk, one fixed width each: a beat or run is cheap next to a
 # compile, so every batch size shares one program per policy
 BEAT_CHUNK = 256  # single beats
 RUN_CHUNK = 32  # continuous runs
+SOFT_RUN_CHUNK = 8  # soft (differentiable) runs per compiled chunk (one fixed width: one program per policy)
 
 
 class BeatSummary(NamedTuple):
@@ -156,3 +158,48 @@ def continuous_runs(streams, stream_index, params: Params, policy: str = "greedy
     stream_index = np.asarray(stream_index, np.int32)
     return batch_apply(run_summary_fn(policy), (stream_index, params), (streams,), chunk_size=RUN_CHUNK,
                        progress=progress, fast_compile=True, min_chunk=RUN_CHUNK, devices=1)
+
+
+@functools.cache
+def _surrogate_slope_fn(policy: str):
+    """Per-run ``fn(log_lam, stream, params, temperature, reach_scale_mm, miss_penalty_s)
+    -> (objective, d objective / d log_lam)`` by forward mode (one object per policy)."""
+
+    def value_and_slope(log_lam, stream_xy, params, temperature, reach_scale_mm, miss_penalty_s):
+        f = lambda ll: soft.surrogate_objective(ll, stream_xy, params, temperature, reach_scale_mm,
+                                           miss_penalty_s, policy)
+        return jax.jvp(f, (log_lam,), (jnp.ones_like(log_lam),))
+
+    return value_and_slope
+
+
+def surrogate_value_and_grad(theta, order_index, streams, params, temperature, reach_scale_mm,
+                             miss_penalty_s, n_orders: int, policy: str = "greedy"):
+    """Mean surrogate objective per order and its derivative in theta = log lambda.
+
+    Run r depends only on ``theta[order_index[r]]``, so each run's forward-mode
+    derivative (tangent 1) is its derivative in its own order's theta (forward mode:
+    no stored residuals and a third of the reverse-mode compile time).
+
+    Args:
+        theta: (n_orders,) log lambda.
+        order_index: (B,) int, each run's order.
+        streams: (B, K, N, 2) each run's stream, mm.
+        params: :class:`deltasort_jax.model.scene.Params` batched over B.
+        temperature, reach_scale_mm, miss_penalty_s: () see :func:`deltasort_jax.engine.soft.surrogate_objective`.
+        n_orders: number of orders (length of theta).
+        policy: see :func:`deltasort_jax.engine.soft.soft_beat_step` (static).
+    Returns:
+        objective (n_orders,) s and gradient (n_orders,) s per unit of log lambda.
+    """
+    order_index = np.asarray(order_index)
+    dtype = np.asarray(params.belt_speed_mm_s).dtype
+    log_lam = np.asarray(theta, dtype)[order_index]
+    vals, slopes = batch_apply(_surrogate_slope_fn(policy), (log_lam, np.asarray(streams), params),
+                               (temperature, reach_scale_mm, miss_penalty_s), chunk_size=SOFT_RUN_CHUNK,
+                               fast_compile=True, min_chunk=SOFT_RUN_CHUNK, devices=1)
+    vals, slopes = np.asarray(vals, np.float64), np.asarray(slopes, np.float64)
+    counts = np.bincount(order_index, minlength=n_orders)
+    obj = np.bincount(order_index, vals, minlength=n_orders) / counts
+    grad = np.bincount(order_index, slopes, minlength=n_orders) / counts
+    return obj, grad
