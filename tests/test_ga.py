@@ -36,6 +36,7 @@ from deltasort_jax.planners import (
     resolve_params,
     single_beat_kernel,
 )
+from deltasort_jax.planners.assignment import static_optimum
 from deltasort_jax.runtime.parallel import batch_apply
 from deltasort_jax.runtime.sweeps import source_hash
 from deltasort_jax.studies.bench import bench_ga
@@ -299,7 +300,7 @@ def test_plan_run__lost_items_are_penalised_not_accepted():
 def test_no_planner_beats_the_assignment_bound_on_a_static_belt():
     params = _params(speed=0.0)
     layout = _layout(100, seed=11)
-    bound = ga.static_assignment_bound(layout, params)
+    bound, _ = static_optimum(layout, params)
     for policy in ("fs", "greedy_nc", "greedy"):
         bt = _sim(layout, params, policy).beat_time_s
         assert np.all(bt >= bound - 1e-9), policy

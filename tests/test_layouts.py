@@ -1,5 +1,5 @@
-"""Random layouts (the fixed convention of MODEL.md) and the layout CSV (INTERFACES.md
-section 2)."""
+"""Random layouts (the fixed convention of docs/model.md#random-layouts) and the layout CSV
+(docs/formats.md#layout-csv)."""
 
 from __future__ import annotations
 

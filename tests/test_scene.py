@@ -1,4 +1,4 @@
-"""Scene: validation errors that name the parameter, INTERFACES.md section 1 keys,
+"""Scene: validation errors that name the parameter, the keys of docs/formats.md#resolved-scene,
 and the TOML round trip."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ INTERFACE_KEYS = {
     "x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "belt_y_min_mm", "belt_y_max_mm",
     "v_max_mm_s", "a_max_mm_s2", "h_mm", "corner_radius_mm", "pick_dwell_s", "place_dwell_s",
     "start_xy_mm", "slots_mm", "items_per_beat", "beat_length_mm", "lambda", "f_unit",
-    # section 7: the robot
+    # the robot (docs/formats.md#frame-conventions)
     "active_arm_mm", "slave_arm_mm", "base_radius_mm", "plate_radius_mm", "work_z_mm",
 }
 

@@ -156,7 +156,7 @@ def cmd_bench(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("scene", help="print the resolved scene")
     add_scene_args(p)
-    p.add_argument("--json", action="store_true", help="print JSON (INTERFACES.md section 1)")
+    p.add_argument("--json", action="store_true", help="print JSON (docs/formats.md#resolved-scene)")
     p.set_defaults(func=cmd_scene)
 
     p = sub.add_parser("simulate", help="simulate beats of a layout with one policy")
@@ -165,7 +165,7 @@ def register(sub) -> None:
     p.add_argument("--beats", type=int, default=None,
                    help="beats to simulate (default: all of --layout, else 10 single / 50 continuous)")
     p.add_argument("--mode", default="single", help="single (Tables 2-3) or continuous (Table 4)")
-    p.add_argument("--events", default=None, help="write the event log CSV (INTERFACES.md section 3)")
+    p.add_argument("--events", default=None, help="write the event log CSV (docs/formats.md#event-log)")
     p.add_argument("--plan", default=None, help="pick plan CSV (beat,item; e.g. an event log) for --policy order")
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
@@ -182,5 +182,5 @@ def register(sub) -> None:
     p.add_argument("--numpy-beats", type=int, default=2, help="beats for the NumPy GA baseline")
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
-    p.add_argument("--json", action="store_true", help="print JSON (INTERFACES.md section 5)")
+    p.add_argument("--json", action="store_true", help="print JSON (docs/formats.md#bench-json)")
     p.set_defaults(func=cmd_bench)

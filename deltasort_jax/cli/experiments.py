@@ -37,7 +37,7 @@ from ..studies.paper import (
     TABLE4_SPEEDS,
     TABLE4_STRATEGIES,
 )
-from ..studies.sizes import CHUNKS, GA, SIZES, profile
+from ..studies.sizes import CHUNKS, GA, SIZES, profile_for
 from ..studies.strategies import check_strategies
 from ..studies.table2 import run_table2
 from ..studies.table3 import run_table3
@@ -85,7 +85,7 @@ def make_context(args, quick: bool = False):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out must be a folder, got the file {out}")
-    kw = dict(CHUNKS[profile(quick)])
+    kw = dict(CHUNKS[profile_for(quick)])
     if args.chunk_size is not None:
         if args.chunk_size < 1:
             raise ValueError(f"chunk-size must be >= 1, got {args.chunk_size}")
@@ -111,7 +111,7 @@ def start_jax(args) -> None:
 
 
 def ga_config_from(args, quick: bool = False) -> GAConfig:
-    kw = dict(GA[profile(quick)])
+    kw = dict(GA[profile_for(quick)])
     if getattr(args, "pop_size", None) is not None:
         kw["pop_size"] = args.pop_size
     if getattr(args, "generations", None) is not None:
@@ -222,7 +222,7 @@ def cmd_reproduce(args) -> int:
     ga = ga_config_from(args, quick=args.quick)
     start_jax(args)
     t0 = time.perf_counter()
-    manifest = reproduce_study.run(ctx, seed=args.seed, profile=profile(args.quick), ga_config=ga, steps=steps,
+    manifest = reproduce_study.run(ctx, seed=args.seed, profile=profile_for(args.quick), ga_config=ga, steps=steps,
                                    command=reproduce_command(args))
     write_report(ctx.out_dir, ctx.scene)
     print(f"reproduce: wrote {ctx.out_dir / 'REPORT.md'} and {ctx.out_dir / 'manifest.json'} "

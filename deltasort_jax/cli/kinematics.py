@@ -2,7 +2,7 @@
 
 * ``deltasort trajectory --events E.csv --out T.csv [--dt 0.001] [--mode single|continuous]
   [--figure F.png --beat 0 --slot 3]`` -- joint-space trajectory of every move of an event
-  log (INTERFACES.md section 7), its peak joint speeds/accelerations against the scene's
+  log (``docs/formats.md#joint-trajectories``), its peak joint speeds/accelerations against the scene's
   limits, and optionally a figure of one slot's two moves.
 * ``deltasort workspace [--json] [--grid 41] [--figure F.png]`` -- reachability and
   conditioning of the workspace at the working height and at the bow top.
@@ -212,7 +212,7 @@ def cmd_joint_report(args) -> int:
 
 # ---------------------------------------------------------------------------------
 def register(sub) -> None:
-    p = sub.add_parser("trajectory", help="joint-space trajectory of an event log (INTERFACES.md section 7)")
+    p = sub.add_parser("trajectory", help="joint-space trajectory of an event log (docs/formats.md#joint-trajectories)")
     add_scene_args(p)
     p.add_argument("--events", required=True, help="event log CSV of `deltasort simulate --events`")
     p.add_argument("--out", required=True, help="trajectory CSV to write")

@@ -1,4 +1,4 @@
-"""Event logs (INTERFACES.md section 3): one row per filled slot and per lost item."""
+"""Event logs (``docs/formats.md#event-log``): one row per filled slot and per lost item."""
 
 from __future__ import annotations
 

@@ -194,6 +194,14 @@ def check_cost_fn(name: str, cost_fn: CostFn, indexed: bool) -> None:
         raise ValueError(f"policy {name!r}: an indexed policy's costs must be integers, got dtype {dtype}")
 
 
+def check_name(kind: str, name) -> str:
+    """The naming rule of policies and planners (one namespace: ``simulate --policy``
+    takes both): a lower-case identifier of at most 32 characters."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"{kind} name must match [a-z][a-z0-9_]* (at most 32 characters), got {name!r}")
+    return name
+
+
 def register_policy(name: str, cost_fn: CostFn, *, indexed: bool = False, description: str = "",
                     same_as: tuple[str, float] | None = None) -> Policy:
     """Register a picking policy under ``name``; returns its :class:`Policy`.
@@ -212,8 +220,7 @@ def register_policy(name: str, cost_fn: CostFn, *, indexed: bool = False, descri
         ValueError: a bad or taken name, a cost function that is not callable or
             does not return (N,) real costs (checked abstractly, nothing compiles).
     """
-    if not isinstance(name, str) or not _NAME.match(name):
-        raise ValueError(f"policy name must match [a-z][a-z0-9_]* (at most 32 characters), got {name!r}")
+    check_name("policy", name)
     if name in POLICIES or name in RESERVED_NAMES:
         raise ValueError(f"policy name {name!r} is already taken (registered: {', '.join(POLICIES)}; "
                          f"reserved: {', '.join(sorted(RESERVED_NAMES))})")

@@ -9,7 +9,7 @@ One step (slot ``i`` of a beat) at decision time ``t`` with the robot at ``P``:
    before the item's :func:`deltasort_jax.model.motion.meet_deadline` from ``P``,
    tabulated once per beat in :class:`BeatTables`), are the candidates. Pending items that
    can no longer be met are lost now; their loss time is when they cross ``x_min``,
-   or the decision time if that is earlier (INTERFACES.md section 3).
+   or the decision time if that is earlier (``docs/formats.md#event-log-conventions``).
 2. If there is no candidate but items of the beat have still to enter, the robot
    waits until the first of them crosses ``x_max`` (continuous mode), and step 1 is
    repeated then.

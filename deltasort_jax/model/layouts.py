@@ -1,10 +1,10 @@
 """Random item layouts (keys in, arrays out) and layout CSV input/output.
 
-Convention (MODEL.md, "Fixed convention for random layouts"): a single beat's items
+Convention (``docs/model.md#random-layouts``): a single beat's items
 are uniform in ``x_max - L_beat <= x <= x_max`` and ``belt_y_min <= y <= belt_y_max``;
 a continuous stream puts beat k in the next ``L_beat`` upstream,
 ``x_max - L_beat + k L_beat <= x <= x_max + k L_beat``. Within a beat items are
-numbered by x ascending (INTERFACES.md section 2).
+numbered by x ascending (``docs/formats.md#layout-csv``).
 """
 
 from __future__ import annotations

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import re
 from collections.abc import Callable, Hashable
 from typing import Any, NamedTuple
 
@@ -40,11 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..engine.policies import reserve_name
+from ..engine.policies import check_name, reserve_name
 from ..engine.simulate import MODES, simulate_beat
 from ..runtime.parallel import batch_apply
-
-_NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")  # the policies' name rule: planners share their namespace
 
 
 class Plan(NamedTuple):
@@ -144,8 +141,7 @@ def register_planner(planner: Planner) -> Planner:
     if not isinstance(planner, Planner):
         raise ValueError(f"register_planner takes a Planner, got {type(planner).__name__}")
     name = planner.name
-    if not isinstance(name, str) or not _NAME.match(name):
-        raise ValueError(f"planner name must match [a-z][a-z0-9_]* (at most 32 characters), got {name!r}")
+    check_name("planner", name)
     if name in PLANNERS:
         raise ValueError(f"planner name {name!r} is already taken (registered: {', '.join(PLANNERS)})")
     if not callable(planner.plan_beat):

@@ -1,6 +1,6 @@
 """Position and velocity kinematics of the 3-RUS Delta robot (Table 1 dimensions).
 
-Conventions (INTERFACES.md section 7): the base frame sits at the centre of the base
+Conventions (``docs/formats.md#frame-conventions``): the base frame sits at the centre of the base
 plate, z up, the working plane below it (z < 0). Arm ``i`` (i = 0, 1, 2) has its motor
 axis at radius ``base_radius_mm`` in the direction ``phi_i = 0, 120, 240`` degrees from
 +x; the axis is horizontal and perpendicular to that direction, so the active arm

@@ -28,7 +28,8 @@ from ..engine.simulate import beat_step, beat_tables, initial_carry, simulate_be
 from ..model.layouts import random_beats
 from ..model.scene import make_params
 from ..planners import get_planner, plan_run, resolve_params
-from ..planners.ga import GAConfig, check_config, static_assignment_bound
+from ..planners.assignment import static_optimum
+from ..planners.ga import GAConfig, check_config
 from ..runtime.parallel import batch_apply, get_devices
 from .context import check_count
 from .paper import CYCLE_BUDGET_S, PAPER_ST_TEXT
@@ -261,7 +262,7 @@ def static_gap(scene, n_beats: int = 100, config: GAConfig | None = None, seed: 
 
     Draws ``n_beats`` random single beats (``seed``), plans them with the GA (float64)
     and compares every planner with
-    :func:`deltasort_jax.planners.ga.static_assignment_bound`.
+    :func:`deltasort_jax.planners.assignment.static_optimum` (the exact linear assignment).
 
     Returns:
         dict with the mean beat times (``bound_s``, ``ga_s``, ``fs_s``, ``greedy_nc_s``,
@@ -275,7 +276,7 @@ def static_gap(scene, n_beats: int = 100, config: GAConfig | None = None, seed: 
     with jax.enable_x64(True):
         params = make_params(scene, order, 0.0, dtype=np.float64)
         layouts = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, n_beats, dtype=jnp.float64))
-        bound = static_assignment_bound(layouts, params)
+        bound, _ = static_optimum(layouts, params)
         t0 = time.perf_counter()
         res = plan_run("ga", jax.random.PRNGKey(seed), layouts, params, config)
         wall = time.perf_counter() - t0

@@ -29,6 +29,7 @@ from ..runtime.evaluate import fs_beats, single_beats, stack_params
 from ..runtime.progress import progress_bar
 from . import stats
 from .paper import PAPER_GAINS_PCT
+from .sizes import SIZES, profile_for
 from .strategies import ORDER_TAG
 
 
@@ -185,8 +186,10 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
 
     Args:
         out_dir: output folder.
-        quick: 12 beats, no GA (else 200 beats, and the GA with the paper's 100 x 300 on 4
-            of them at speed 0; its convergence goes to ``bounds_ga_history.csv``).
+        quick: the sizes of :data:`deltasort_jax.studies.sizes.SIZES` ``["quick"]`` (12
+            beats, no GA) instead of ``["full"]`` (200 beats, and the GA with the paper's
+            100 x 300 on 4 of them at speed 0; its convergence goes to
+            ``bounds_ga_history.csv``).
         seed: layouts ``random_beats(PRNGKey(seed))``; GA key ``PRNGKey(seed)``.
         scene: scene file or preset name (default ``paper``).
         beats, ga_beats: override the sample sizes.
@@ -195,8 +198,9 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
-    n_beats = beats if beats is not None else (12 if quick else 200)
-    n_ga = ga_beats if ga_beats is not None else (0 if quick else 4)
+    size = SIZES[profile_for(quick)]["bounds"]
+    n_beats = beats if beats is not None else size["beats"]
+    n_ga = ga_beats if ga_beats is not None else size["ga_beats"]
     if n_beats < 1:
         raise ValueError(f"beats must be >= 1, got {n_beats}")
     if not 0 <= n_ga <= n_beats:

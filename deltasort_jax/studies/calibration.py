@@ -73,6 +73,7 @@ from ..runtime.evaluate import fs_beats, single_beats
 from ..runtime.parallel import batch_apply
 from ..runtime.progress import progress_bar
 from .paper import PAPER_GAINS_PCT, paper_table
+from .sizes import SIZES, profile_for
 
 G_MM_S2 = 9806.65
 GRIDS = ((3, 20), (4, 15), (5, 12), (6, 10), (10, 6), (12, 5), (15, 4), (20, 3))
@@ -534,8 +535,9 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     ``calibration_summary.json`` in ``out_dir``.
 
     Args:
-        quick: 40 random candidates + 2 x 16 refined, 8 beats, top 2 re-scored on 24
-            beats, joint limits not checked (else 800 + 5 x 128, 24 beats, joint limits
+        quick: the sizes of :data:`deltasort_jax.studies.sizes.SIZES` ``["quick"]``: 40
+            random candidates + 2 x 16 refined, 8 beats, top 2 re-scored on 24 beats, joint
+            limits not checked (else ``["full"]``: 800 + 5 x 128, 24 beats, joint limits
             checked, top 5 on 150 beats).
         seed: search seed (numpy generator, layouts ``PRNGKey(seed)``; re-scoring on
             ``PRNGKey(seed + 1)``).
@@ -546,13 +548,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = scene if isinstance(scene, Scene) else load_scene(scene)
-    n_random = n_random if n_random is not None else (40 if quick else 800)
-    generations = generations if generations is not None else (2 if quick else 5)
-    children = 16 if quick else 128
-    elite = 8 if quick else 24
-    n_beats = beats if beats is not None else (8 if quick else 24)
-    top_k = top_k if top_k is not None else (2 if quick else 5)
-    rescore_beats = 24 if quick else 150
+    size = SIZES[profile_for(quick)]["calibration"]
+    n_random = n_random if n_random is not None else size["n_random"]
+    generations = generations if generations is not None else size["generations"]
+    children, elite, rescore_beats = size["children"], size["elite"], size["rescore_beats"]
+    n_beats = beats if beats is not None else size["beats"]
+    top_k = top_k if top_k is not None else size["top_k"]
     for name, val, lo in (("n_random", n_random, 1), ("generations", generations, 0), ("beats", n_beats, 2),
                           ("top_k", top_k, 1)):
         if val < lo:
@@ -582,7 +583,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     top = []
     unchecked = {"ok": True, "max_joint_accel_rad_s2": math.nan, "max_joint_speed_rad_s": math.nan,
                  "checked": False}
-    for ci in ranked[: (8 if quick else 60)]:
+    for ci in ranked[: size["joint_checked"]]:
         if ci == 0:
             continue
         joint[int(ci)] = unchecked if quick else joint_check(candidate_scene(phys, int(ci), base), beats=4,
@@ -621,8 +622,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     (out / "paper_fit.toml").write_text(scene_toml(best_scene, phys, best_c, float(sc2[best_local]),
                                                    float(sc2[0]), seed))
     # can any scene of the space reach the paper's gains? maximise the static optimal gain
-    mg_c, mg_g, mg_fs = max_gain_search(base, seed, 64 if quick else 600, 2 if quick else 4, 16 if quick else 96,
-                                        8 if quick else 16, 4 if quick else 8)
+    mg_c, mg_g, mg_fs = max_gain_search(base, seed, *size["max_gain"])
     ok = (mg_fs.mean(1) >= 26.0) & (mg_fs.mean(1) <= 30.0)
     mg_i = int(np.argmax(np.where(ok, mg_g.max(1), -np.inf))) if ok.any() else int(np.argmax(mg_g.max(1)))
     mg_phys = decode(mg_c.take(np.array([mg_i])), base.h_mm)

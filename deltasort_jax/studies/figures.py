@@ -42,6 +42,7 @@ from ..runtime.sweeps import atomic_write_csv, atomic_write_text
 from .bounds import evaluate_bounds
 from .calibration import G_MM_S2
 from .paper import TABLE3_SPEEDS, TABLE3_STRATEGIES, paper_table
+from .sizes import SIZES, profile_for
 from .strategies import get_strategy
 
 SUMMARY = "figures_summary.json"
@@ -53,8 +54,6 @@ LAYOUT_ITEMS = "figures_layout_items.csv"
 GA_HISTORY = "figures_ga_history.csv"
 GA_BOUNDS = "figures_ga_bounds.csv"
 
-BEATS = {"full": 100, "quick": 16}  # single beats per speed for Fig. 9 without table3.csv
-GA_BEATS = 3  # static beats planned by the GA (paper's 100 x 300) without bounds_ga_history.csv
 BOW_D_MM = 400.0  # horizontal distance of the Fig. 8 move, mm
 BOW_PROFILE_SAMPLES = 600  # time samples of the motion-law profiles
 BOW_PATH_SAMPLES = 300  # arc-length samples of the bow path
@@ -232,9 +231,9 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         out_dir: the results folder; the CSVs of the other studies found there
             (``table3.csv``, ``lambda_grid.csv``, ``matching_speed.csv``,
             ``bounds_ga_history.csv``, ``bounds.csv``) are used as they are.
-        quick: :data:`BEATS` ``["quick"]`` beats per speed for Fig. 9 when
+        quick: :data:`deltasort_jax.studies.sizes.SIZES` ``[profile]["figures"]["beats"]`` beats per speed for Fig. 9 when
             ``table3.csv`` is absent (else ``["full"]``), and no GA run unless
-            ``bounds_ga_history.csv`` is there (else :data:`GA_BEATS` beats with the
+            ``bounds_ga_history.csv`` is there (else ``["ga_beats"]`` beats with the
             paper's 100 x 300 GA).
         seed: seed of every layout (``random_beats(PRNGKey(seed))``) and of the GA.
         progress: a tqdm bar on stderr.
@@ -251,7 +250,8 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
-    n_beats = beats if beats is not None else BEATS["quick" if quick else "full"]
+    size = SIZES[profile_for(quick)]["figures"]
+    n_beats = beats if beats is not None else size["beats"]
     notes, files, data = {}, [], {}
     bar = progress_bar(4, "figures", progress)
 
@@ -301,7 +301,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         data["ga_convergence.png"] = ["bounds_ga_history.csv"] + (["bounds.csv"] if refs is not None else [])
         notes["ga_convergence"] = "data from bounds_ga_history.csv"
     elif not quick:
-        n_ga = ga_beats or GA_BEATS
+        n_ga = ga_beats or size["ga_beats"]
         lay = random_beats(jax.random.PRNGKey(seed), sc, n_ga, dtype=_dtype())
         b, hist = evaluate_bounds(sc, lay, speeds=(0.0,), ga_beats=n_ga, seed=seed, return_ga_history=True)
         refs = ga_refs(b)

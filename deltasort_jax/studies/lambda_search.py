@@ -38,6 +38,7 @@ from ..model.scene import ORDERS, Scene, load_scene, make_params
 from ..runtime.evaluate import continuous_runs, stack_params, surrogate_value_and_grad
 from ..runtime.progress import progress_bar
 from .paper import PAPER_MATCHING_SPEED
+from .sizes import SIZES, profile_for
 from .strategies import ORDER_TAG
 
 TUNED_STRATEGIES = ("GRS1NC", "GRS1", "GRS2NC", "GRS2")  # whose paper matching speeds the summary quotes
@@ -208,8 +209,6 @@ def tune_lambda(scene: Scene, streams, speeds_per_order, lam0: float, steps: int
 # ---------------------------------------------------------------------------------
 # the experiment
 # ---------------------------------------------------------------------------------
-LAMBDAS_FULL = (0.0, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
-LAMBDAS_QUICK = (0.0, 10.0, 100.0, 1000.0)
 
 
 def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, beats: int | None = None,
@@ -218,8 +217,9 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     ``lambda_summary.json`` in ``out_dir``.
 
     Args:
-        quick: 12-beat runs, 2 streams, 4 lambdas, 6 speeds 7.0-8.5 mm/s, 4 tuner steps
-            (else 50 beats, 3 streams, 9 lambdas, 33 speeds 6.8-8.4 mm/s, 30 steps). The
+        quick: the sizes of :data:`deltasort_jax.studies.sizes.SIZES` ``["quick"]``: 12-beat
+            runs, 2 streams, 4 lambdas, 6 speeds 7.0-8.5 mm/s, 4 tuner steps (else
+            ``["full"]``: 50 beats, 3 streams, 9 lambdas, 33 speeds 6.8-8.4 mm/s, 30 steps). The
             tuner scores GRS-NC's matching speed and the next grid speed (where items are
             missed and lambda matters) on the first two streams.
         seed: stream seeds ``fold_in(PRNGKey(seed), s)``.
@@ -229,12 +229,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
-    n_beats = beats if beats is not None else (12 if quick else 50)
-    n_seeds = seeds if seeds is not None else (2 if quick else 3)
-    lams = tuple(float(x) for x in (lambdas if lambdas is not None else (LAMBDAS_QUICK if quick else LAMBDAS_FULL)))
-    spd = np.round(np.asarray(speeds if speeds is not None else
-                              (np.arange(7.0, 8.51, 0.3) if quick else np.arange(6.8, 8.41, 0.05)), float), 4)
-    n_steps = steps if steps is not None else (4 if quick else 30)
+    size = SIZES[profile_for(quick)]["lambda_search"]
+    n_beats = beats if beats is not None else size["beats"]
+    n_seeds = seeds if seeds is not None else size["seeds"]
+    lams = tuple(float(x) for x in (lambdas if lambdas is not None else size["lambdas"]))
+    spd = np.round(np.asarray(speeds if speeds is not None else np.arange(*size["speeds"]), float), 4)
+    n_steps = steps if steps is not None else size["steps"]
     for name, val, lo in (("beats", n_beats, 2), ("seeds", n_seeds, 1), ("steps", n_steps, 1)):
         if val < lo:
             raise ValueError(f"{name} must be >= {lo}, got {val}")

@@ -1,7 +1,13 @@
 """Every sample size of the studies, in one table: the full reproduction, ``--quick``,
 and the test suite's (tests pass these sizes directly; the CLI has no hidden modes).
 
-``SIZES[profile][study]`` holds the keyword arguments of that study's ``run``;
+``SIZES[profile][study]`` holds the keyword arguments of that study's ``run`` (for
+the analysis studies -- bounds, lambda_search, calibration, figures -- the defaults
+their ``run(quick=...)`` takes from the ``full`` or ``quick`` profile; their tests pass
+smaller sizes directly; ``speeds`` of lambda_search is ``np.arange(start, stop, step)``;
+``max_gain`` of calibration is (random candidates, generations, children, elite,
+beats) of the max-gain search; ``joint_checked`` how many top candidates get the
+joint-limit check (none in quick runs));
 ``GA[profile]`` the GA sizes (population and generations) its GES runs use. Chunk
 widths are fixed per profile (``CHUNKS``) so that different sample sizes share their
 compiled programs.
@@ -19,6 +25,12 @@ SIZES: dict[str, dict[str, dict]] = {
         "table4": {"seeds": 200, "beats": 50},
         "matching_speed": {"seeds": 200, "beats": 50, "iters": 10, "grid_seeds": 16, "grid_step": 0.1,
                            "bt_beats": 1000},
+        "bounds": {"beats": 200, "ga_beats": 4},
+        "lambda_search": {"beats": 50, "seeds": 3, "lambdas": (0.0, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0),
+                          "speeds": (6.8, 8.41, 0.05), "steps": 30},
+        "calibration": {"n_random": 800, "generations": 5, "children": 128, "elite": 24, "beats": 24, "top_k": 5,
+                        "rescore_beats": 150, "joint_checked": 60, "max_gain": (600, 4, 96, 16, 8)},
+        "figures": {"beats": 100, "ga_beats": 3},
     },
     # small samples: <= 90 s on 2 cores
     "quick": {
@@ -27,6 +39,12 @@ SIZES: dict[str, dict[str, dict]] = {
         "table4": {"seeds": 16, "beats": 50},
         "matching_speed": {"seeds": 16, "beats": 50, "iters": 8, "grid_seeds": 4, "grid_step": 0.5,
                            "bt_beats": 128},
+        "bounds": {"beats": 12, "ga_beats": 0},
+        "lambda_search": {"beats": 12, "seeds": 2, "lambdas": (0.0, 10.0, 100.0, 1000.0), "speeds": (7.0, 8.51, 0.3),
+                          "steps": 4},
+        "calibration": {"n_random": 40, "generations": 2, "children": 16, "elite": 8, "beats": 8, "top_k": 2,
+                        "rescore_beats": 24, "joint_checked": 8, "max_gain": (64, 2, 16, 8, 4)},
+        "figures": {"beats": 16, "ga_beats": 3},
     },
     # the test suite's end-to-end pipeline
     "test": {
@@ -54,6 +72,6 @@ CHUNKS: dict[str, dict] = {
 }
 
 
-def profile(quick: bool) -> str:
+def profile_for(quick: bool) -> str:
     """The CLI's profile: ``quick`` or ``full``."""
     return "quick" if quick else "full"

@@ -33,11 +33,10 @@ from .planner import (
     population_fitness,
     tell,
 )
-from .static_bound import static_assignment_bound
 
 __all__ = [
     "CROSSOVERS", "CROSSOVER_FNS", "DEFAULT_PARAMS", "GAConfig", "GAParams", "GASizes", "GAState", "ask",
     "check_config", "check_params", "heuristic_seeds", "init", "inversion_mutation", "ox1", "plan",
-    "plan_beat", "plan_fitness", "pmx", "population_fitness", "ranks_of", "static_assignment_bound",
+    "plan_beat", "plan_fitness", "pmx", "population_fitness", "ranks_of",
     "swap_mutation", "tell", "tournament",
 ]
