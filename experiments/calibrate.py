@@ -1,7 +1,8 @@
 """Calibrate the default ``paper`` scene: find a_max so that FS1's mean beat time at
 7 mm/s over 1000 random single-beat layouts (seed 0) is 28.0 s (paper: 28.03 s).
 
-All other open parameters keep their documented defaults (``deltasort_jax/scene.py``).
+All other open parameters keep their documented defaults (``deltasort_jax/model/scene.py``,
+``docs/model.md#calibration``).
 Beat time decreases monotonically in a_max, so a bisection finds it; every bisection
 step evaluates the 1000 beats in one vmapped call (a_max is a traced parameter, so
 nothing recompiles).

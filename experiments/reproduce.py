@@ -1,6 +1,6 @@
 """Thin wrapper: ``python experiments/reproduce.py [options]`` = ``deltasort reproduce [options]``.
 
-All the work is in the package (deltasort_jax.studies.tables / deltasort_jax.report.render); see
+All the work is in the package (deltasort_jax.studies.reproduce / deltasort_jax.report.render); see
 ``deltasort reproduce --help``. Global options (e.g. ``--devices 2``) go through the
 DELTASORT_DEVICES environment variable here.
 """

@@ -1,6 +1,6 @@
 """Thin wrapper: ``python experiments/table3.py [options]`` = ``deltasort table3 [options]``.
 
-All the work is in the package (deltasort_jax.studies.tables / deltasort_jax.report.render); see
+All the work is in the package (deltasort_jax.studies.table3 / deltasort_jax.report.render); see
 ``deltasort table3 --help``. Global options (e.g. ``--devices 2``) go through the
 DELTASORT_DEVICES environment variable here.
 """

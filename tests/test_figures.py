@@ -77,7 +77,7 @@ def test_plot_all__draws_nothing_without_the_study(tmp_path):
 def test_cli_analysis__commands_run_end_to_end(tmp_path, capsys):
     """The four commands with tiny sizes, and what their files must hold."""
     from deltasort_jax.model.scene import ORDERS, load_scene
-    from deltasort_jax.studies import bounds, calibration, lambda_search
+    from deltasort_jax.report import bounds, calibration, lambda_search
 
     out = str(tmp_path)
     common = ["--quick", "--out", out, "--no-progress", "--json"]

@@ -1,4 +1,4 @@
-"""Delta robot position and velocity kinematics (deltasort_jax/kinematics.py)."""
+"""Delta robot position and velocity kinematics (deltasort_jax/robot/kinematics.py)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Joint-space trajectories of event logs and the joint-limit reports
-(deltasort_jax/trajectory.py, deltasort_jax/cli_kinematics.py)."""
+(deltasort_jax/robot/trajectory.py, deltasort_jax/cli/kinematics.py)."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ instead:
   uses an equivalent closed-form test);
 * policies are loops over the items with a strict ``<`` (ties -> lowest index).
 
-Semantics (docs/model.md, "Reachability and misses" and "Waiting"; the engine's
+Semantics (``docs/model.md#reachability-and-misses`` and ``#waiting``; the engine's
 docstring): at each slot, with the robot free at time ``t`` at ``P``: (1) pending
 items (neither taken nor lost) that cannot be met before ``x_min`` are lost at
 ``min(t_cross, t)``; candidates are the reachable pending items already inside

@@ -1,8 +1,9 @@
 """Analysis subcommands: ``tune-lambda``, ``bound``, ``calibrate``, ``figures``.
 
 Each writes its files into ``--out`` (default ``results/``), prints its Markdown
-report section (or the JSON summary with ``--json``), and shows a tqdm progress bar
-on stderr (``--no-progress`` turns it off).
+report section (:data:`deltasort_jax.report.analysis.SECTIONS`; the JSON summary with
+``--json``), and shows a tqdm progress bar on stderr (``--no-progress`` turns it off).
+The default sample sizes are those of :data:`deltasort_jax.studies.sizes.SIZES`.
 """
 
 from __future__ import annotations
@@ -10,6 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+import numpy as np
+
+from ..report import figures as figures_report
+from ..report.analysis import SECTIONS
+from ..studies import bounds, calibration, figures, lambda_search
+from ..studies.sizes import SIZES
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -19,6 +27,22 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small samples (seconds, for smoke tests)")
     p.add_argument("--json", action="store_true", help="print the JSON summary instead of the report")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def _size_text(value) -> str:
+    if isinstance(value, tuple):
+        return ",".join(f"{v:g}" for v in value)
+    return f"{value:g}"
+
+
+def _sizes(study: str, key: str) -> str:
+    """``default F; quick Q`` for the help of a size (:data:`deltasort_jax.studies.sizes.SIZES`)."""
+    full, quick = (SIZES[profile][study][key] for profile in ("full", "quick"))
+    if key == "speeds":  # np.arange(start, stop, step) -> the inclusive 'start:stop:step' of --speeds
+        full, quick = (f"{a[0]:g}:{a[-1]:g}:{s[2]:g}" for s in (full, quick) for a in [np.arange(*s)])
+    else:
+        full, quick = _size_text(full), _size_text(quick)
+    return f"default {full}" if full == quick else f"default {full}; quick {quick}"
 
 
 def _positive(name: str, value, lo: int = 1):
@@ -44,8 +68,6 @@ def _speeds(text: str | None):
     if text is None:
         return None
     if ":" in text:
-        import numpy as np
-
         try:
             a, b, step = (float(v) for v in text.split(":"))
         except ValueError as exc:
@@ -56,16 +78,16 @@ def _speeds(text: str | None):
     return _floats(text, "speeds")
 
 
-def _finish(args, module, summary) -> int:
+def _finish(args, section: str, summary: dict) -> int:
+    """Print the JSON summary (``--json``) or the study's report section (``SECTIONS[section]``)."""
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     else:
-        print(module.report_md(args.out))
+        print(SECTIONS[section](args.out))
     return 0
 
 
 def cmd_tune_lambda(args) -> int:
-    from ..studies import lambda_search
     lams = _floats(args.lambdas, "lambdas")
     if lams is not None and any(v < 0 for v in lams):
         raise ValueError(f"lambdas must be >= 0, got {lams}")
@@ -73,24 +95,23 @@ def cmd_tune_lambda(args) -> int:
         args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress, scene=args.scene,
         beats=_positive("beats", args.beats, 2), seeds=_positive("seeds", args.seeds),
         speeds=_speeds(args.speeds), lambdas=lams, steps=_positive("steps", args.steps))
-    return _finish(args, lambda_search, summary)
+    return _finish(args, "lambda_search", summary)
 
 
 def cmd_bound(args) -> int:
-    from ..studies import bounds
     summary = bounds.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                          scene=args.scene, beats=_positive("beats", args.beats),
                          ga_beats=_positive("ga-beats", args.ga_beats, 0))
-    return _finish(args, bounds, summary)
+    return _finish(args, "bounds", summary)
 
 
 def cmd_calibrate(args) -> int:
-    from ..studies import calibration
     if args.write_preset is not None and not args.write_preset.replace("_", "").isalnum():
         raise ValueError(f"write-preset must be a name of letters, digits and _, got {args.write_preset!r}")
     summary = calibration.run(
         args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress, scene=args.scene,
-        n_random=_positive("candidates", args.candidates), generations=_positive("generations", args.generations, 0),
+        n_random=_positive("candidates", args.candidates),
+        generations=_positive("generations", args.generations, 0),
         beats=_positive("beats", args.beats, 2), top_k=_positive("top-k", args.top_k))
     if args.write_preset:
         dst = (Path(__file__).resolve().parents[1] / "presets") / f"{args.write_preset}.toml"
@@ -98,19 +119,17 @@ def cmd_calibrate(args) -> int:
             'name = "paper_fit"', f'name = "{args.write_preset}"')
         dst.write_text(text)
         summary["preset_written"] = str(dst)
-    return _finish(args, calibration, summary)
+    return _finish(args, "calibration", summary)
 
 
 def cmd_figures(args) -> int:
-    from ..report import figures as render
-    from ..studies import figures
     summary = figures.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                           scene=args.scene, beats=_positive("beats", args.beats, 2),
                           ga_beats=_positive("ga-beats", args.ga_beats))
-    written = render.plot_all(args.out)
+    written = figures_report.plot_all(args.out)
     if not args.json:
         print("\n".join(str(Path(args.out) / "figures" / f) for f in written))
-    return _finish(args, render, summary)
+    return _finish(args, "figures", summary)
 
 
 def register(sub) -> None:
@@ -120,12 +139,14 @@ def register(sub) -> None:
                                    "scored again exactly. Writes lambda_grid.csv, lambda_runs.csv, "
                                    "lambda_tuning.csv, lambda_summary.json.")
     _common(p)
-    p.add_argument("--beats", type=int, default=None, help="beats per continuous run (default 50; quick 12)")
-    p.add_argument("--seeds", type=int, default=None, help="random streams (default 3; quick 2)")
+    p.add_argument("--beats", type=int, default=None,
+                   help=f"beats per continuous run ({_sizes('lambda_search', 'beats')})")
+    p.add_argument("--seeds", type=int, default=None,
+                   help=f"random streams ({_sizes('lambda_search', 'seeds')})")
     p.add_argument("--speeds", default=None, help="belt speeds 'start:stop:step' or a comma list "
-                                                  "(default 6.8:8.4:0.05; quick 7.0:8.5:0.3)")
-    p.add_argument("--lambdas", default=None, help="comma list (default 0,1,3,10,30,100,300,1000,3000)")
-    p.add_argument("--steps", type=int, default=None, help="Adam steps (default 30; quick 4)")
+                                                  f"({_sizes('lambda_search', 'speeds')})")
+    p.add_argument("--lambdas", default=None, help=f"comma list ({_sizes('lambda_search', 'lambdas')})")
+    p.add_argument("--steps", type=int, default=None, help=f"Adam steps ({_sizes('lambda_search', 'steps')})")
     p.set_defaults(func=cmd_tune_lambda)
 
     p = sub.add_parser("bound", help="exact static optimum, moving-belt achievable schedule and lower bound",
@@ -134,9 +155,9 @@ def register(sub) -> None:
                                    "assignment schedule and a lower bound valid for every pick order. "
                                    "Writes bounds.csv, bounds_summary.json (bounds_ga_history.csv).")
     _common(p)
-    p.add_argument("--beats", type=int, default=None, help="single beats (default 200; quick 12)")
-    p.add_argument("--ga-beats", type=int, default=None, help="beats also planned by the GA at speed 0 "
-                                                              "(default 4; quick 0)")
+    p.add_argument("--beats", type=int, default=None, help=f"single beats ({_sizes('bounds', 'beats')})")
+    p.add_argument("--ga-beats", type=int, default=None,
+                   help=f"beats also planned by the GA at speed 0 ({_sizes('bounds', 'ga_beats')})")
     p.set_defaults(func=cmd_bound)
 
     p = sub.add_parser("calibrate", help="search the open scene parameters for the best fit to Tables 2-3",
@@ -146,22 +167,28 @@ def register(sub) -> None:
                                    "calibration.csv, calibration_top.csv, paper_fit.toml, max_gain.toml, "
                                    "calibration_summary.json.")
     _common(p)
-    p.add_argument("--candidates", type=int, default=None, help="random candidates (default 800; quick 40)")
-    p.add_argument("--generations", type=int, default=None, help="refinement generations (default 5; quick 2)")
-    p.add_argument("--beats", type=int, default=None, help="common random beats per candidate (default 24; quick 8)")
-    p.add_argument("--top-k", type=int, default=None, help="candidates re-scored on fresh beats (default 5)")
+    p.add_argument("--candidates", type=int, default=None,
+                   help=f"random candidates ({_sizes('calibration', 'n_random')})")
+    p.add_argument("--generations", type=int, default=None,
+                   help=f"refinement generations ({_sizes('calibration', 'generations')})")
+    p.add_argument("--beats", type=int, default=None,
+                   help=f"common random beats per candidate ({_sizes('calibration', 'beats')})")
+    p.add_argument("--top-k", type=int, default=None,
+                   help=f"candidates re-scored on fresh beats ({_sizes('calibration', 'top_k')})")
     p.add_argument("--write-preset", default=None, metavar="NAME",
                    help="also install the best fit as deltasort_jax/presets/NAME.toml (--scene NAME)")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("figures", help="write the figures (Figs. 4, 6-9 analogues, lambda, matching speed, GA)",
+    p = sub.add_parser("figures",
+                       help="write the figures (Figs. 4, 6-9 analogues, lambda, matching speed, GA)",
                        description="Computes the figures' data with the simulator where no study wrote "
                                    "them (figures_*.csv, figures_summary.json), then draws out/figures/*.png "
                                    "from them and from the CSVs in --out where present (table3.csv, "
                                    "lambda_grid.csv, matching_speed.csv, bounds_ga_history.csv, bounds.csv).")
     _common(p)
-    p.add_argument("--beats", type=int, default=None, help="beats per speed for Fig. 9 without table3.csv "
-                                                           "(default 100; quick 16)")
-    p.add_argument("--ga-beats", type=int, default=None, help="beats for the GA convergence plot when "
-                                                              "bounds_ga_history.csv is absent (default 3)")
+    p.add_argument("--beats", type=int, default=None,
+                   help=f"beats per speed for Fig. 9 without table3.csv ({_sizes('figures', 'beats')})")
+    p.add_argument("--ga-beats", type=int, default=None,
+                   help="beats for the GA convergence plot when bounds_ga_history.csv is absent "
+                        f"({_sizes('figures', 'ga_beats')})")
     p.set_defaults(func=cmd_figures)

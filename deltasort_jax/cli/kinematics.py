@@ -16,18 +16,28 @@ from __future__ import annotations
 import json
 import time
 
+import jax
 import numpy as np
 
 from ..engine.policies import check_policy, standalone_policies
 from ..model.scene import ORDERS, check_order, load_scene
-from ..robot.trajectory import MODES
+from ..report.kinematics import slot_figure, workspace_figure
+from ..robot.kinematics import workspace_report
+from ..robot.trajectory import (
+    MODES,
+    events_peaks,
+    limit_report,
+    moves_from_events,
+    random_beats_peaks,
+    read_events_csv,
+    sample_moves,
+    write_trajectory_csv,
+)
 from .core import add_scene_args
 
 
 def _x64(args) -> None:
     if getattr(args, "x64", False):
-        import jax
-
         jax.config.update("jax_enable_x64", True)
 
 
@@ -61,16 +71,6 @@ def _summary_line(rep: dict) -> str:
 
 # ---------------------------------------------------------------------------------
 def cmd_trajectory(args) -> int:
-    from ..robot.trajectory import (
-        events_peaks,
-        limit_report,
-        moves_from_events,
-        plot_slot,
-        read_events_csv,
-        sample_moves,
-        write_trajectory_csv,
-    )
-
     _x64(args)
     scene = load_scene(args.scene)
     _check_mode(args.mode)
@@ -89,7 +89,7 @@ def cmd_trajectory(args) -> int:
     rep, flagged = limit_report(peaks, np.ones(len(moves.kind), bool), moves.beat, moves.slot,
                                 moves.kind, scene, top=args.top)
     if args.figure:
-        plot_slot(df, scene, args.beat, args.slot, args.figure)
+        slot_figure(df, scene, args.beat, args.slot, args.figure)
     out = {"events": str(args.events), "out": str(args.out), "mode": args.mode, "dt_s": args.dt,
            "samples": len(df), "points_per_move_for_peaks": 5 * max(2, args.points // 5), **rep,
            "figure": args.figure, "wall_s": round(time.perf_counter() - t0, 3)}
@@ -104,8 +104,6 @@ def cmd_trajectory(args) -> int:
 
 # ---------------------------------------------------------------------------------
 def cmd_workspace(args) -> int:
-    from ..robot.kinematics import workspace_report
-
     _x64(args)
     scene = load_scene(args.scene)
     if not 2 <= args.grid <= 1001:
@@ -114,7 +112,7 @@ def cmd_workspace(args) -> int:
         raise ValueError(f"cond-singular must be > 1, got {args.cond_singular}")
     rep = workspace_report(scene, args.grid, args.cond_singular)
     if args.figure:
-        _plot_workspace(scene, args.grid, args.cond_singular, args.figure)
+        workspace_figure(scene, args.grid, args.cond_singular, args.figure)
         rep["figure"] = args.figure
     if args.json:
         _print_json(rep)
@@ -134,45 +132,8 @@ def cmd_workspace(args) -> int:
     return 0
 
 
-def _plot_workspace(scene, grid, cond_singular, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..robot.kinematics import plane_status
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
-    for ax, (label, z) in zip(axes, (("working plane", scene.work_z_mm),
-                                     ("bow top", scene.work_z_mm + scene.h_mm)), strict=True):
-        st = plane_status(scene, z, grid, cond_singular)
-        ok = st["reachable"] & ~st["singular"]
-        cond = np.where(ok, st["cond"], np.nan).reshape(grid, grid)
-        im = ax.imshow(cond.T, origin="lower", cmap="viridis",
-                       extent=(scene.x_min_mm, scene.x_max_mm, scene.y_min_mm, scene.y_max_mm))
-        bad = (~ok).reshape(grid, grid)
-        if bad.any():
-            ax.contourf(st["x"].reshape(grid, grid), st["y"].reshape(grid, grid), bad.astype(float),
-                        levels=[0.5, 1.5], colors="red", alpha=0.5)
-        ax.axhspan(scene.belt_y_min_mm, scene.belt_y_max_mm, fill=False, ls="--", color="w")
-        ax.set(title=f"{label}, z = {z:g} mm ({100 * ok.mean():.1f} % usable)", xlabel="x (mm)",
-               ylabel="y (mm)")
-        fig.colorbar(im, ax=ax, label="Jacobian condition number")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 # ---------------------------------------------------------------------------------
 def cmd_joint_report(args) -> int:
-    from ..robot.trajectory import (
-        events_peaks,
-        limit_report,
-        moves_from_events,
-        random_beats_peaks,
-        read_events_csv,
-    )
-
     _x64(args)
     scene = load_scene(args.scene)
     _check_points(args.points)

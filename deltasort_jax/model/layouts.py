@@ -14,6 +14,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 from .scene import Scene
 
@@ -57,8 +58,6 @@ def random_layouts(key, scene: Scene, n_layouts: int, n_beats: int, stream: bool
 
 def write_layout_csv(path: str | Path, layout_xy) -> None:
     """Write a (K, N, 2) layout as CSV ``item,x_mm,y_mm`` (item = k * N + j)."""
-    import pandas as pd
-
     arr = np.asarray(layout_xy, dtype=np.float64)
     flat = arr.reshape(-1, 2)
     pd.DataFrame(
@@ -72,8 +71,6 @@ def read_layout_csv(path: str | Path, scene: Scene) -> np.ndarray:
     Items are ordered by ``item``; within each beat they are re-sorted by x
     ascending if they are not already (the beat's numbering convention).
     """
-    import pandas as pd
-
     try:
         df = pd.read_csv(path)
     except FileNotFoundError as exc:

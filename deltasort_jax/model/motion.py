@@ -7,7 +7,8 @@ calls it, and nothing here imports the rest of the package. Every function is pu
 broadcast freely (:func:`contraction_slope` also takes plain Python floats). Units:
 mm, s; items move in -x at the belt speed.
 
-Paper references (Zhang et al. 2018) and the project's fixes (docs/model.md):
+Paper references (Zhang et al. 2018) and the project's fixes (``docs/model.md#errata``; the
+model in ``#bow-geometry``, ``#motion-law``, ``#interception``):
 
 * eqs. 2-3, Fig. 8: bow path length ``S(d) = d + 2h - (4 - pi) R`` with the corner
   radius shrunk to ``R_eff = min(R, d/2)`` for short moves.
@@ -83,7 +84,10 @@ def bow_segments(d, h_mm, corner_radius_mm):
     l_arc = 0.5 * math.pi * r
     b1 = h_mm - r
     b2 = b1 + l_arc
-    b3 = b2 + (d - 2.0 * r)
+    # (b2 + d) - 2R, in this order: the joint-peak sampler of robot/trajectory.py places
+    # its samples by these points, and for short moves (d = 2 R_eff, no horizontal run)
+    # the rounding decides on which side of b2 the third point falls
+    b3 = b2 + d - 2.0 * r
     return b1, b2, b3, b3 + l_arc
 
 

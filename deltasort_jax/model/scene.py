@@ -4,7 +4,7 @@ Two objects come out of a scene:
 
 * :class:`Scene` -- a frozen dataclass of plain Python numbers, loaded from TOML,
   validated eagerly (errors name the parameter and its allowed range), printed as
-  JSON by ``deltasort scene --json`` (keys in docs/formats.md, "Resolved scene").
+  JSON by ``deltasort scene --json`` (keys in ``docs/formats.md#resolved-scene``).
 * :class:`Params` -- a ``NamedTuple`` of arrays that the jitted simulator takes as a
   *traced* argument. Everything a sweep varies (belt speed, lambda, a_max, dwells,
   even the slot coordinates) lives here, so sweeping it never recompiles. Shapes
@@ -53,7 +53,7 @@ class Scene:
     slave_arm_mm: float = 800.0
     base_radius_mm: float = 150.0
     plate_radius_mm: float = 51.0
-    # --- open parameters (docs/model.md, "Open parameters") -------------------------
+    # --- open parameters (docs/model.md#open-parameters) ---------------------------
     # a_max is calibrated so that FS1's mean beat time at 7 mm/s is 28.0 s.
     a_max_mm_s2: float = 88932.1
     corner_radius_mm: float = 100.0
@@ -195,7 +195,7 @@ class Scene:
 
     # ----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """The resolved scene with the keys of docs/formats.md ("Resolved scene")."""
+        """The resolved scene with the keys of ``docs/formats.md#resolved-scene``."""
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             if f.name in ("slots_override_mm", "lambda_"):

@@ -1,12 +1,13 @@
 """The report sections of the analysis studies, in the order REPORT.md shows them.
 
-Each renders from the files its study wrote (``report_md(out_dir) -> str``).
+Each renders from the files its study wrote (``report_md(out_dir) -> str``; a study
+that has not run gets a note naming its command, :func:`deltasort_jax.report.sections.section_md`).
+The keys are the studies' step names (:data:`deltasort_jax.studies.reproduce.STUDY_NAMES`).
 """
 
 from __future__ import annotations
 
-from ..studies import bounds, calibration, lambda_search
-from . import figures
+from . import bounds, calibration, figures, lambda_search
 
 SECTIONS = {
     "lambda_search": lambda_search.report_md,

@@ -21,7 +21,6 @@ renderer.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import matplotlib
@@ -33,6 +32,7 @@ from matplotlib.patches import Rectangle
 from ..studies.figures import SUMMARY, ga_refs
 from ..studies.paper import PAPER_MATCHING_SPEED, TABLE3_STRATEGIES, paper_table
 from ..studies.strategies import canonical_index, get_strategy
+from .sections import read_summary, section_md
 
 N_ARROWS = 12  # picks drawn per strategy in layout_sequences.png
 
@@ -262,11 +262,6 @@ def ga_convergence(hist: pd.DataFrame, path: Path, bounds: pd.DataFrame | None =
     fig.savefig(path, dpi=120)
 
 
-def _summary(out_dir) -> dict | None:
-    path = Path(out_dir) / SUMMARY
-    return json.loads(path.read_text()) if path.exists() else None
-
-
 # figure name -> draw(frames of its data files, summary, PNG path)
 DRAW = {
     "fig9_speed.png": lambda fr, s, dst: fig9_speed(fr[0], dst),
@@ -289,7 +284,7 @@ def plot_all(out_dir) -> list[str]:
         The names of the PNGs written (relative to ``out_dir/figures``).
     """
     out = Path(out_dir)
-    s = _summary(out)
+    s = read_summary(out, SUMMARY)
     if s is None:
         return []
     fig_dir = out / "figures"
@@ -299,12 +294,7 @@ def plot_all(out_dir) -> list[str]:
     return list(s["files"])
 
 
-def report_md(out_dir) -> str:
-    """Markdown section listing the figures with what each shows (from
-    ``figures_summary.json``)."""
-    s = _summary(out_dir)
-    if s is None:
-        return "## Figures\n\n(figures_summary.json not found: run `deltasort figures` first.)\n"
+def _render(s: dict) -> str:
     pslope = s["paper_fig9_slope_s_per_mm_s"]
     lines = ["## Figures", ""]
     cap = {
@@ -337,3 +327,9 @@ def report_md(out_dir) -> str:
                          "on the same beats.")
     lines.append("")
     return "\n".join(lines)
+
+
+def report_md(out_dir: str | Path) -> str:
+    """Markdown section listing the figures with what each shows (from
+    ``out_dir/figures_summary.json``)."""
+    return section_md(out_dir, SUMMARY, "Figures", "figures", _render)

@@ -27,7 +27,7 @@ from ..studies.paper import (
     paper_table,
     paper_table2_stats,
 )
-from ..studies.strategies import get_strategy
+from ..studies.strategies import PAPER_STRATEGIES, get_strategy
 from . import analysis, figures
 
 
@@ -146,7 +146,7 @@ def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
             f"{f(fs12.gain_pct)} % [{f(lo)}, {f(hi)}] "
             + ("(no significant difference: reproduced)." if lo <= 0 <= hi
                else "(a significant difference, though small)."))
-    for s in ("GRS1", "GRS2", "GES1", "GES2"):
+    for s in [x.name for fam in ("GRS", "GES") for x in PAPER_STRATEGIES if x.family == fam]:
         if s not in st.index:
             continue
         r = st.loc[s]
@@ -161,7 +161,7 @@ def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
             f"{f(r.gain_pct)} % [{f(lo)}, {f(hi)}] over {int(r.n_beats)} beats ({sig}); the paper reports "
             f"{f(r.paper_gain_pct)} % over 10 beats"
             + ("." if ok else f", outside what 10 beats of our distribution would give (z = {f(r.paper_gain_z)})."))
-    for s, base in (("GRS1", "FS1"), ("GRS2", "FS2")):
+    for s, base in [(x.name, x.baseline) for x in PAPER_STRATEGIES if x.family == "GRS"]:
         pm = pair_row(s, base)
         if pm is not None and s in st.index and not _isnan(st.loc[s, "sd_beat_time_s"]):
             paper_ratio = st.loc[s, "paper_sd_s"] / st.loc[base, "paper_sd_s"]
@@ -172,7 +172,8 @@ def table2_md(out_dir: Path, scene=None) -> tuple[str, list[str]]:
                 f"greedy much less variable); ours {f(st.loc[s, 'sd_beat_time_s'])} vs "
                 f"{f(st.loc[base, 'sd_beat_time_s'])} s (ratio {f(pm.sd_ratio)}, Pitman-Morgan p = "
                 f"{f(pm.sd_ratio_p, 3)}).")
-    for s, nc in (("GRS1", "GRS1NC"), ("GRS2", "GRS2NC")):
+    for s, nc in [(x.name, y.name) for x in PAPER_STRATEGIES for y in PAPER_STRATEGIES
+                  if x.family == "GRS" and y.family == "GRS-NC" and x.order == y.order]:
         pm = pair_row(s, nc)
         if pm is not None and bool(pm.identical):
             mean_bt = g(s, "mean_beat_time_s")

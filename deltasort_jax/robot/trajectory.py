@@ -320,7 +320,7 @@ def read_events_csv(path: str | Path) -> pd.DataFrame:
         raise ValueError(f"events file {path} is empty") from exc
     missing = [c for c in REQUIRED_EVENT_COLUMNS if c not in df.columns]
     if missing:
-        raise ValueError(f"events file {path}: missing columns {missing} (docs/formats.md, 'Event log')")
+        raise ValueError(f"events file {path}: missing columns {missing} (docs/formats.md#event-log)")
     return df
 
 
@@ -603,72 +603,3 @@ def limit_report(peaks: MovePeaks, valid, beat, slot, kind, scene: Scene, top: i
         "worst_moves": table.iloc[worst].to_dict(orient="records"),
     }
     return report, table[flagged].reset_index(drop=True)
-
-
-# ---------------------------------------------------------------------------------
-# figure (plain matplotlib, outside jit)
-# ---------------------------------------------------------------------------------
-def plot_slot(df: pd.DataFrame, scene: Scene, beat: int, slot: int, path: str | Path) -> None:
-    """Figure of the pick and place moves of one slot: the Cartesian path (top view and
-    height along the path) and the joint angles, speeds and accelerations against
-    time, with the scene's joint limits."""
-    # matplotlib only here: its import (~0.5 s) and backend choice are for this figure alone
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sel = df[(df["beat"] == beat) & (df["slot"] == slot)]
-    if sel.empty:
-        have = sorted(set(zip(df["beat"], df["slot"], strict=True)))
-        raise ValueError(f"no samples for beat {beat}, slot {slot}; the trajectory has "
-                         f"{len(have)} (beat, slot) pairs, e.g. {have[:3]}")
-    vlim, alim = check_limits(scene)
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
-    ax = axes[0, 0]
-    ax.add_patch(plt.Rectangle((scene.x_min_mm, scene.y_min_mm), scene.x_max_mm - scene.x_min_mm,
-                               scene.y_max_mm - scene.y_min_mm, fill=False, ls=":", color="grey"))
-    ax.axhspan(scene.belt_y_min_mm, scene.belt_y_max_mm, color="tan", alpha=0.3, label="item band")
-    for kind, color in (("pick", "tab:blue"), ("place", "tab:red")):
-        m = sel[sel["move"] == kind]
-        ax.plot(m["x_mm"], m["y_mm"], color=color, label=kind)
-        if len(m):
-            ax.plot(m["x_mm"].iloc[-1], m["y_mm"].iloc[-1], "o", color=color)
-    ax.set(xlabel="x (mm)", ylabel="y (mm)", title=f"beat {beat}, slot {slot}: top view", aspect="equal")
-    ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    for kind, color in (("pick", "tab:blue"), ("place", "tab:red")):
-        m = sel[sel["move"] == kind]
-        if len(m):
-            horiz = np.hypot(m["x_mm"] - m["x_mm"].iloc[0], m["y_mm"] - m["y_mm"].iloc[0])
-            ax.plot(horiz, m["z_mm"], color=color, label=kind)
-    ax.set(xlabel="horizontal distance from the move's start (mm)", ylabel="z (mm)", title="bow path")
-    ax.legend(fontsize=8)
-    panels = [(axes[0, 2], "theta", "rad", "joint angle (rad)", None),
-              (axes[1, 0], "omega", "rad_s", "joint speed (rad/s)", vlim),
-              (axes[1, 1], "alpha", "rad_s2", "joint acceleration (rad/s$^2$)", alim)]
-    colors = ("tab:green", "tab:purple", "tab:orange")
-    for ax, name, unit, label, lim in panels:
-        for kind, ls in (("pick", "-"), ("place", "--")):
-            m = sel[sel["move"] == kind]
-            for j in range(3):
-                ax.plot(m["t_s"], m[f"{name}{j + 1}_{unit}"], ls=ls, color=colors[j],
-                        label=f"joint {j + 1}" if kind == "pick" else None)
-        if lim is not None:
-            for sgn in (1, -1):
-                ax.axhline(sgn * lim, color="k", lw=0.8, ls=":")
-        ax.set(xlabel="t (s)", ylabel=label)
-        ax.legend(fontsize=8)
-    ax = axes[1, 2]
-    for kind, ls in (("pick", "-"), ("place", "--")):
-        m = sel[sel["move"] == kind]
-        speed = np.abs(m[[f"omega{j}_rad_s" for j in (1, 2, 3)]].to_numpy()).max(axis=1) / vlim
-        accel = np.abs(m[[f"alpha{j}_rad_s2" for j in (1, 2, 3)]].to_numpy()).max(axis=1) / alim
-        ax.plot(m["t_s"], speed, ls=ls, color="tab:blue", label="max |omega| / limit" if kind == "pick" else None)
-        ax.plot(m["t_s"], accel, ls=ls, color="tab:red", label="max |alpha| / limit" if kind == "pick" else None)
-    ax.axhline(1.0, color="k", lw=0.8, ls=":")
-    ax.set(xlabel="t (s)", ylabel="fraction of the joint limit", title="solid: pick, dashed: place")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

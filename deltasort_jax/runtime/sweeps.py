@@ -41,7 +41,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib
-import importlib.util
+import inspect
 import json
 import os
 import sys
@@ -56,17 +56,19 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from ..engine import policies as _policies
+from ..engine import simulate as _simulate
 from ..engine.policies import get_policy
 from ..engine.simulate import simulate_run
+from ..model import layouts as _layouts
+from ..model import motion as _motion
+from ..model import scene as _scene
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, check_belt_speed, make_params
 from .parallel import batch_apply, chunk_plan, get_devices
 
 # Modules whose source defines the numbers a sweep produces (part of the cache key).
-_SOURCE_MODULES = (
-    "deltasort_jax.model.scene", "deltasort_jax.model.motion", "deltasort_jax.engine.policies",
-    "deltasort_jax.engine.simulate", "deltasort_jax.model.layouts", "deltasort_jax.runtime.sweeps",
-)
+_SOURCE_MODULES = (_scene, _motion, _policies, _simulate, _layouts, sys.modules[__name__])
 CACHE_FORMAT = 1
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -139,12 +141,12 @@ def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:
 # ---------------------------------------------------------------------------------
 @functools.cache
 def source_hash(extra_modules: tuple[str, ...] = ()) -> str:
-    """sha256 of the source files of the simulator modules (and ``extra_modules``)."""
+    """sha256 of the source files of the simulator modules and of ``extra_modules``
+    (dotted names, e.g. a planner's ``modules``): each module's name, then its file."""
     h = hashlib.sha256()
-    for name in _SOURCE_MODULES + tuple(extra_modules):
-        spec = importlib.util.find_spec(name)
-        h.update(name.encode())
-        h.update(Path(spec.origin).read_bytes())
+    for module in _SOURCE_MODULES + tuple(importlib.import_module(name) for name in extra_modules):
+        h.update(module.__name__.encode())
+        h.update(Path(inspect.getsourcefile(module)).read_bytes())
     return h.hexdigest()
 
 

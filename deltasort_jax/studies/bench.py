@@ -1,6 +1,6 @@
 """Benchmarks: beats per second of the engine's policies and of the GA planner, beside
 their NumPy baselines on the same beats (the JSON of ``deltasort bench``,
-``docs/formats.md``).
+``docs/formats.md#bench-json``).
 
 * :func:`bench_policy` -- one policy on a batch of random single beats, sharded over
   one and over all devices, against :mod:`deltasort_jax.baselines.numpy_batch`
@@ -56,7 +56,7 @@ def run_bench(scene, policy: str, batch: int, *, order: str = "bottom_to_top", s
         numpy_beats: beats of the NumPy GA baseline.
         ga_config: the GA's :class:`GAConfig` (default: the paper's sizes).
     Returns:
-        the bench dict (``docs/formats.md``, the bench JSON).
+        the bench dict (``docs/formats.md#bench-json``).
     """
     check_policy(policy, BENCH_POLICIES + BENCH_PLANNERS)
     check_count("batch", batch, 1, 10_000_000)

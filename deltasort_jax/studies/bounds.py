@@ -6,8 +6,8 @@ the exact best beat time over all N! pick orders (:func:`static_optimum`), on a 
 belt an achievable assignment schedule (an upper bound on the optimum) and a lower
 bound that holds for every pick order. The optimum lies between the two.
 
-Entry points for experiments: :func:`run` (``results/bounds.csv``) and
-:func:`report_md`.
+Entry point for experiments: :func:`run` (``results/bounds.csv``, ``bounds_summary.json``);
+the report section is :mod:`deltasort_jax.report.bounds`.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from .paper import PAPER_GAINS_PCT
 from .sizes import SIZES, profile_for
 from .strategies import ORDER_TAG
 
+SUMMARY = "bounds_summary.json"  # written by run, rendered by deltasort_jax.report.bounds
 
 # ---------------------------------------------------------------------------------
 # statistics
@@ -214,60 +215,5 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
                "lambda": sc.lambda_,
                "results": summarize(df), "paper_gain_pct": PAPER_GAINS_PCT,
                "wall_s": round(time.perf_counter() - t0, 2)}
-    (out / "bounds_summary.json").write_text(json.dumps(summary, indent=2))
+    (out / SUMMARY).write_text(json.dumps(summary, indent=2))
     return summary
-
-
-def _fmt_ci(x):
-    m, lo, hi = x
-    return f"{m:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else f"{m:.2f}"
-
-
-def report_md(out_dir) -> str:
-    """Markdown section built from ``bounds_summary.json``."""
-    path = Path(out_dir) / "bounds_summary.json"
-    if not path.exists():
-        return "## Optimal bounds\n\n(bounds_summary.json not found: run `deltasort bound` first.)\n"
-    s = json.loads(path.read_text())
-    res = s["results"]
-    lines = [
-        "## How much headroom has any planner? (optimal bounds)",
-        "",
-        f"Scene `{s['scene']}`, {s['beats']} random single beats (seed {s['seed']}), the same layouts for "
-        "every method. Gains are `(BT_FS - BT_X) / BT_FS` in %, mean over beats with a 95 % t-interval. "
-        "At speed 0 the assignment optimum is the exact best beat time over all 60! pick orders; at "
-        "7 mm/s the optimum lies between the best achieved schedule and the lower bound.",
-        "",
-        "| order | belt mm/s | BT FS s | GRS-NC gain % | GRS gain % | GES gain % | optimum / best achieved gain % "
-        "| lower-bound gain % (max possible) | paper GRS / GES % |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for d in res.values():
-        tag = ORDER_TAG[d["order"]]
-        ga = "n/a"
-        if "gain_ga_pct" in d:
-            ga = _fmt_ci(d["gain_ga_pct"]) + f" (n={d['ga_beats']}"
-            ga += f"; optimum on them {d['gain_opt_on_ga_beats_pct']:.2f})" if "gain_opt_on_ga_beats_pct" in d else ")"
-        best = d.get("gain_opt_exact_pct", d.get("gain_best_known_pct"))
-        lines.append(
-            f"| {d['order']} | {d['belt_speed_mm_s']:g} | {d['mean_bt_fs_s']:.3f} | "
-            f"{_fmt_ci(d['gain_greedy_nc_pct'])} | {_fmt_ci(d['gain_greedy_pct'])} | {ga} | "
-            f"{_fmt_ci(best)} | {_fmt_ci(d['gain_lower_bound_pct'])} | "
-            f"{PAPER_GAINS_PCT['GRS' + tag]:.2f} / {PAPER_GAINS_PCT['GES' + tag]:.2f} |"
-        )
-    lines.append("")
-    for d in res.values():
-        tag = ORDER_TAG[d["order"]]
-        ub = d["gain_lower_bound_pct"][0]
-        paper = PAPER_GAINS_PCT["GRS" + tag]
-        verdict = "within" if ub >= paper else "beyond"
-        lines.append(
-            f"- Order {tag} at {d['belt_speed_mm_s']:g} mm/s: no pick order can gain more than "
-            f"{ub:.2f} % over FS on average in this scene (lower bound), so the paper's GRS{tag} gain of "
-            f"{paper:.2f} % is {verdict} reach; our GRS gains {d['gain_greedy_pct'][0]:.2f} %. GRS (lambda = "
-            f"{s.get('lambda', 100):g}) and GRS-NC give the same beat time in "
-            f"{100 * d['share_beats_grs_equals_grs_nc']:.0f} % of the beats (f of eq. 12 is 0 for x >= 0, and a "
-            "single beat's items rarely pass x = 0)."
-        )
-    lines.append("")
-    return "\n".join(lines)

@@ -18,7 +18,7 @@ draws them (``plot_all``) and renders the report section (``report_md``):
   the slopes of Fig. 9 (ours and the paper's), the bow numbers, the layout beat
   times, the GA's final fitness and notes.
 
-The formats are described in ``docs/formats.md``.
+The formats are described in ``docs/formats.md#experiment-outputs``.
 """
 
 from __future__ import annotations

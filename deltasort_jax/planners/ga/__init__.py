@@ -2,7 +2,7 @@
 
 The paper's third strategy family plans the whole pick order of a beat with a
 genetic algorithm (population 100, 300 iterations, "Numerical examples") and then
-executes it. An individual is a permutation ``perm`` (N,) of the beat's items
+executes it (``docs/model.md#ges``). An individual is a permutation ``perm`` (N,) of the beat's items
 (``perm[r]`` is the item to pick at rank ``r``); slots are filled in the fixed
 placement order (``params.slots_mm``), so the permutation is the plan, and its
 fitness is the engine's own simulation of it (beat time + ``miss_penalty_s`` per lost

@@ -1,8 +1,7 @@
 """Permutation operators of the GA, on one individual (``vmap`` them at the call site).
 
 An individual is a permutation ``perm`` (N,) of a beat's items: ``perm[r]`` is the
-item picked at rank ``r``. The paper does not name its operators (``docs/model.md``,
-the open parameters); these are the textbook ones: tournament selection, order
+item picked at rank ``r``. The paper does not name its operators (``docs/model.md#open-parameters``); these are the textbook ones: tournament selection, order
 crossover (OX1, Davis), partially mapped crossover (PMX, Goldberg & Lingle), swap and
 inversion mutation. :mod:`deltasort_jax.baselines.ga_reference` has NumPy twins
 (the tests check they agree).
