@@ -1,13 +1,22 @@
-"""Test configuration: float64 JAX and a fast, reproducible Hypothesis profile.
+"""Test configuration: float64 JAX, one compilation cache per session and a fast,
+reproducible Hypothesis profile.
 
 x64 is switched on at import, before any test module builds an array, so every
 test may ask for float64 explicitly (``make_params(..., dtype=np.float64)``);
 code that does not pass a dtype still gets its own default.
+
+Compiled programs go to a persistent compilation cache in a temporary folder made
+for the session (removed at its end). The pytest-xdist workers and the subprocesses
+that tests start inherit its path (``JAX_COMPILATION_CACHE_DIR``), so a program
+that one process has compiled is loaded, not compiled again, by the others.
 """
 
 from __future__ import annotations
 
 import functools
+import os
+import shutil
+import tempfile
 
 import jax
 import numpy as np
@@ -15,6 +24,17 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 jax.config.update("jax_enable_x64", True)
+
+# the first process of the session (the only one, or xdist's controller, whose
+# workers start later) makes the cache folder; every later process inherits it
+_OWN_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _OWN_CACHE = tempfile.mkdtemp(prefix="deltasort-tests-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_CACHE
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # small programs repeat across files too
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")))
 
 from deltasort_jax.baselines.physics import bow_length_scalar, move_time_scalar  # noqa: E402
 from deltasort_jax.engine.simulate import simulate_run  # noqa: E402
@@ -31,6 +51,11 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 settings.load_profile("deltasort")
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 # ---------------------------------------------------------------------------------

@@ -13,6 +13,10 @@ from deltasort_jax.report import figures as render
 from deltasort_jax.studies import figures
 
 
+def _refuse(constant):
+    raise ValueError(f"non-strict JSON constant {constant}")
+
+
 def _fake_inputs(out):
     """Small experiment CSVs in the formats figures.run and render.plot_all read."""
     rows = []
@@ -104,7 +108,9 @@ def test_cli_analysis__commands_run_end_to_end(tmp_path, capsys):
                  "--top-k", "2"]) == 0
     cal = json.loads((tmp_path / "calibration_summary.json").read_text())
     assert cal["best_rescore"] <= cal["default_rescore"] + 1e-12
-    assert cal["default_joint"]["ok"] and not cal["best_joint"]["checked"]  # --quick skips the joint check
+    # --quick skips the joint check: "checked": false and never "ok": true
+    assert not cal["default_joint"]["checked"] and cal["default_joint"]["ok"] is None
+    assert not cal["best_joint"]["checked"] and cal["best_joint"]["ok"] is None
     fit = load_scene(tmp_path / "paper_fit.toml")
     assert fit.a_max_mm_s2 == pytest.approx(cal["best_scene"]["a_max_mm_s2"], rel=1e-5)
     for order in ORDERS:
@@ -120,6 +126,8 @@ def test_cli_analysis__commands_run_end_to_end(tmp_path, capsys):
     for name in ("figures/fig9_speed.png", "figures/lambda_sensitivity.png", "figures/layout_sequences.png"):
         assert (tmp_path / name).stat().st_size > 5000
     assert json.loads(text[text.rindex('{\n  "scene"'):])["quick"] is True
+    for path in tmp_path.rglob("*.json"):  # strict JSON: no NaN / Infinity in any file written
+        json.loads(path.read_text(), parse_constant=_refuse)
 
 
 def test_cli_analysis__bad_sizes_exit_2(tmp_path, capsys):

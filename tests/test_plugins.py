@@ -19,7 +19,7 @@ from deltasort_jax.studies.strategies import check_strategies, get_strategy
 
 REPO = Path(__file__).resolve().parents[1]
 MAXY = str(REPO / "examples" / "maxy.py")
-SMALL = ["--no-progress", "--no-jax-cache"]
+SMALL = ["--no-progress", "--no-jax-cache", "--chunk-size", "32"]
 
 
 def test_plugin__maxy_simulates_with_events_and_picks_the_largest_y_first(tmp_path, capsys):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pandas as pd
@@ -53,6 +54,19 @@ def test_reproduce_tiny__writes_every_table_the_report_and_the_manifest(tiny_run
     stats = pd.read_csv(out / "table2_stats.csv").set_index("strategy")
     # GES ran on the GA's planner (2 beats in the test profile)
     assert stats.loc["GES1", "n_beats"] == 2 and stats.loc["GES1", "mean_beat_time_s"] > 0
+
+
+def test_reproduce_tiny__every_json_is_strict(tiny_run):
+    """No NaN / Infinity in any JSON reproduce wrote (the cache's meta.json included)."""
+    _, out = tiny_run
+
+    def refuse(constant):
+        raise ValueError(f"non-strict JSON constant {constant}")
+
+    paths = sorted(out.rglob("*.json"))
+    assert out / "manifest.json" in paths
+    for path in paths:
+        json.loads(path.read_text(), parse_constant=refuse)
 
 
 def test_reproduce_tiny__report_names_every_paper_number(tiny_run):
@@ -111,9 +125,32 @@ def test_every_experiment_command__has_help_with_the_common_options():
     assert "--tiny" not in sub.choices["reproduce"].format_help()
 
 
+# runs each script as ``python SCRIPT --help`` would (as __main__, its folder first on
+# sys.path), all in one fresh interpreter: the package is imported once, not five times
+_SCRIPTS_CHILD = textwrap.dedent("""
+    import contextlib, io, json, os, runpy, sys
+
+    results = {}
+    for path in sys.argv[1:]:
+        sys.argv, sys.path[0] = [path, "--help"], os.path.dirname(path)
+        out, err, code = io.StringIO(), io.StringIO(), 0
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                runpy.run_path(path, run_name="__main__")
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        results[os.path.basename(path)] = [code, out.getvalue(), err.getvalue()]
+    print(json.dumps(results))
+""")
+
+
 def test_experiment_scripts__are_thin_wrappers_of_the_cli():
-    for script in ("table2", "table3", "table4", "matching_speed", "reproduce"):
-        res = subprocess.run([sys.executable, str(REPO / "experiments" / f"{script}.py"), "--help"],
-                             capture_output=True, text=True, timeout=60)
-        assert res.returncode == 0, res.stderr
-        assert "--out" in res.stdout
+    scripts = ("table2", "table3", "table4", "matching_speed", "reproduce")
+    child = [sys.executable, "-c", _SCRIPTS_CHILD, *(str(REPO / "experiments" / f"{s}.py") for s in scripts)]
+    done = subprocess.run(child, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    results = json.loads(done.stdout)
+    for script in scripts:
+        returncode, stdout, stderr = results[f"{script}.py"]
+        assert returncode == 0, stderr
+        assert "--out" in stdout

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from deltasort_jax import files
 from deltasort_jax.engine.simulate import simulate_run_jit
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import Scene, make_params
@@ -85,14 +86,14 @@ def test_run_chunked__rejects_bad_sizes_and_wrong_shaped_chunks(tmp_path):
 
 def test_atomic_write__keeps_the_old_file_when_the_writer_fails(tmp_path):
     path = tmp_path / "t.txt"
-    sweeps.atomic_write_text(path, "old\n")
+    files.atomic_write_text(path, "old\n")
 
     def boom(fh):
         fh.write("partial")
         raise RuntimeError("crash")
 
     with pytest.raises(RuntimeError):
-        sweeps._atomic_write(path, boom, mode="w")
+        files.atomic_write(path, boom, mode="w")
     assert path.read_text() == "old\n"
     assert [p.name for p in tmp_path.iterdir()] == ["t.txt"]
 

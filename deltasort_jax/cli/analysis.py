@@ -9,20 +9,24 @@ The default sample sizes are those of :data:`deltasort_jax.studies.sizes.SIZES`.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from ..files import atomic_write_text, check_output_dir, check_output_file, json_text
 from ..report import figures as figures_report
 from ..report.analysis import SECTIONS
+from ..runtime.sweeps import SEED_LIMIT, check_seed
 from ..studies import bounds, calibration, figures, lambda_search
 from ..studies.sizes import SIZES
+
+# where ``calibrate --write-preset NAME`` installs NAME.toml (``--scene NAME`` finds it there)
+PRESETS_DIR = Path(__file__).resolve().parents[1] / "presets"
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", default=None, help="TOML scene file or preset name (default: paper)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    p.add_argument("--seed", type=int, default=0, help=f"seed of every random draw, in [0, {SEED_LIMIT}) (default 0)")
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quick", action="store_true", help="small samples (seconds, for smoke tests)")
     p.add_argument("--json", action="store_true", help="print the JSON summary instead of the report")
@@ -81,13 +85,20 @@ def _speeds(text: str | None):
 def _finish(args, section: str, summary: dict) -> int:
     """Print the JSON summary (``--json``) or the study's report section (``SECTIONS[section]``)."""
     if args.json:
-        print(json.dumps(summary, indent=2, default=str))
+        print(json_text(summary, default=str))
     else:
         print(SECTIONS[section](args.out))
     return 0
 
 
+def _check_out(args) -> None:
+    """``--out`` is a writable folder (created by the study), checked before any work."""
+    check_output_dir(args.out, "out")
+
+
 def cmd_tune_lambda(args) -> int:
+    _check_out(args)
+    check_seed(args.seed)
     lams = _floats(args.lambdas, "lambdas")
     if lams is not None and any(v < 0 for v in lams):
         raise ValueError(f"lambdas must be >= 0, got {lams}")
@@ -99,6 +110,8 @@ def cmd_tune_lambda(args) -> int:
 
 
 def cmd_bound(args) -> int:
+    _check_out(args)
+    check_seed(args.seed)
     summary = bounds.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                          scene=args.scene, beats=_positive("beats", args.beats),
                          ga_beats=_positive("ga-beats", args.ga_beats, 0))
@@ -106,23 +119,30 @@ def cmd_bound(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
+    check_seed(args.seed)
     if args.write_preset is not None and not args.write_preset.replace("_", "").isalnum():
         raise ValueError(f"write-preset must be a name of letters, digits and _, got {args.write_preset!r}")
+    _check_out(args)
+    preset = None
+    if args.write_preset:
+        preset = check_output_file(PRESETS_DIR / f"{args.write_preset}.toml", "--write-preset",
+                                   (("--scene", args.scene),))
     summary = calibration.run(
         args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress, scene=args.scene,
         n_random=_positive("candidates", args.candidates),
         generations=_positive("generations", args.generations, 0),
         beats=_positive("beats", args.beats, 2), top_k=_positive("top-k", args.top_k))
-    if args.write_preset:
-        dst = (Path(__file__).resolve().parents[1] / "presets") / f"{args.write_preset}.toml"
+    if preset is not None:
         text = (Path(args.out) / "paper_fit.toml").read_text().replace(
             'name = "paper_fit"', f'name = "{args.write_preset}"')
-        dst.write_text(text)
-        summary["preset_written"] = str(dst)
+        atomic_write_text(preset, text)
+        summary["preset_written"] = str(preset)
     return _finish(args, "calibration", summary)
 
 
 def cmd_figures(args) -> int:
+    _check_out(args)
+    check_seed(args.seed)
     summary = figures.run(args.out, quick=args.quick, seed=args.seed, progress=not args.no_progress,
                           scene=args.scene, beats=_positive("beats", args.beats, 2),
                           ga_beats=_positive("ga-beats", args.ga_beats))

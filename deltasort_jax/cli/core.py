@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 
@@ -13,10 +12,12 @@ import numpy as np
 
 from ..engine.events import events_frame, read_plan_csv, write_events_csv
 from ..engine.policies import POLICIES, check_policy
-from ..engine.simulate import MODES, check_layout, simulate_run_jit
+from ..engine.simulate import MODES, check_layout, check_run_size, simulate_run_jit
+from ..files import check_output_file, json_text
 from ..model.layouts import random_beats, read_layout_csv
 from ..model.scene import ORDERS, load_scene, make_params
 from ..planners import PLANNERS, configure, get_planner, plan_run
+from ..runtime.sweeps import SEED_LIMIT, check_seed
 from ..studies.bench import BENCH_PLANNERS, BENCH_POLICIES, run_bench
 
 # command-line options that set fields of a planner's config (where the planner has them)
@@ -32,14 +33,17 @@ def add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", default=None, help="TOML scene file or preset name (default: paper)")
 
 
-def add_run_args(p: argparse.ArgumentParser, policies=None) -> None:
+def add_run_args(p: argparse.ArgumentParser, policies=None, lam: bool = True) -> None:
+    """--scene, --policy, --order, --speed, --seed and (``lam``) --lambda."""
     add_scene_args(p)
     policies = sim_runners() if policies is None else policies
     p.add_argument("--policy", default="greedy", help=f"one of {', '.join(policies)}")
     p.add_argument("--order", default="bottom_to_top", help=f"placement order: {', '.join(ORDERS)}")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
-    p.add_argument("--lambda", dest="lam", type=float, default=None, help="cost weight (default: scene's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of random layouts and of the GA")
+    if lam:
+        p.add_argument("--lambda", dest="lam", type=float, default=None, help="cost weight (default: scene's)")
+    p.add_argument("--seed", type=int, default=0,
+                   help=f"seed of random layouts and of the GA, in [0, {SEED_LIMIT})")
 
 
 # ---------------------------------------------------------------------------------
@@ -90,11 +94,16 @@ def cmd_simulate(args) -> int:
     check_policy(args.policy, sim_runners())
     if args.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {args.mode!r}")
+    check_seed(args.seed)
     if args.beats is not None and args.beats < 1:
         raise ValueError(f"beats must be >= 1, got {args.beats}")
+    if args.beats is not None:
+        check_run_size(args.beats, scene)
     speed = scene.belt_speed_mm_s if args.speed is None else args.speed
     make_params(scene, args.order, speed, args.lam)  # validate before any compilation
     config = planner_config(args.policy, args) if args.policy in PLANNERS else None
+    check_output_file(args.events, "--events",
+                      inputs=(("--scene", args.scene), ("--layout", args.layout), ("--plan", args.plan)))
     if args.layout:
         layout = read_layout_csv(args.layout, scene)
         if args.beats is not None:
@@ -106,6 +115,7 @@ def cmd_simulate(args) -> int:
         layout = np.asarray(random_beats(jax.random.PRNGKey(args.seed), scene, n_beats,
                                          stream=args.mode == "continuous"))
     layout = check_layout(layout, scene, args.mode)
+    check_run_size(layout.shape[0], scene)
     priority = None
     if args.plan:
         priority = read_plan_csv(args.plan, layout.shape[0], scene.items_per_beat)
@@ -126,7 +136,7 @@ def cmd_simulate(args) -> int:
         "wall_s": round(wall, 3),
     }
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json_text(summary))
     else:
         print(f"{args.policy}/{args.order} {args.mode} at {speed} mm/s: {summary['beats']} beats, "
               f"mean beat time {summary['mean_beat_time_s']:.3f} s (sd {summary['sd_beat_time_s']:.3f}), "
@@ -144,7 +154,7 @@ def cmd_bench(args) -> int:
                     repeats=args.repeats, numpy_batch=args.numpy_batch, numpy_beats=args.numpy_beats,
                     ga_config=config)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(json_text(out))
     else:
         for key, value in out.items():
             print(f"{key:28s} {value}")
@@ -174,7 +184,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("bench", help="benchmark a policy on a batch of single beats (JSON)")
-    add_run_args(p, BENCH_POLICIES + BENCH_PLANNERS)
+    add_run_args(p, BENCH_POLICIES + BENCH_PLANNERS, lam=False)  # a benchmark times, at the scene's lambda
     p.add_argument("--batch", type=int, default=4096, help="beats in the batch")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best is reported)")
     p.add_argument("--numpy-batch", type=int, default=None,

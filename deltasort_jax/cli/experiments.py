@@ -21,10 +21,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ..engine.simulate import check_run_size
+from ..files import atomic_write_text, check_output_dir
 from ..model.scene import load_scene
 from ..planners.ga import GAConfig
 from ..report.render import write_report
-from ..runtime.sweeps import check_seed, maybe_init_distributed
+from ..runtime.sweeps import SEED_LIMIT, check_seed, maybe_init_distributed
 from ..studies import reproduce as reproduce_study
 from ..studies.context import Context, check_count, check_speeds
 from ..studies.matching_speed import run_matching_speed
@@ -52,7 +54,7 @@ DEFAULT_OUT = "results"
 def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", default=None, help="TOML scene file or preset name (default: paper)")
     p.add_argument("--seed", type=int, default=0,
-                   help="base seed: layout i uses PRNGKey(seed + i) (default 0)")
+                   help=f"base seed in [0, {SEED_LIMIT}): layout i uses PRNGKey(seed + i) (default 0)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT}/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (they go to stderr)")
     p.add_argument("--no-cache", action="store_true",
@@ -82,9 +84,7 @@ def make_context(args, quick: bool = False):
     """Validate the common options and build a :class:`deltasort_jax.studies.context.Context`."""
     scene = load_scene(args.scene)
     check_seed(args.seed)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out must be a folder, got the file {out}")
+    out = check_output_dir(args.out, "out")
     kw = dict(CHUNKS[profile_for(quick)])
     if args.chunk_size is not None:
         if args.chunk_size < 1:
@@ -92,7 +92,14 @@ def make_context(args, quick: bool = False):
         kw.update(chunk_single=args.chunk_size, chunk_continuous=args.chunk_size)
     ctx = Context(scene=scene, out_dir=out, cache_dir=None if args.no_cache else out / ".cache",
                   progress=not args.no_progress, **kw)
+    check_run_size(ctx.chunk_single, scene, "chunk-size")  # a chunk of single beats is held at once
     return ctx
+
+
+def check_continuous_chunk(ctx, beats: int) -> None:
+    """A chunk of continuous runs holds chunk x beats beats at once (:func:`check_run_size`)."""
+    check_run_size(ctx.chunk_continuous * beats, ctx.scene,
+                   f"chunk-size x beats = {ctx.chunk_continuous} x {beats}")
 
 
 def start_jax(args) -> None:
@@ -105,7 +112,7 @@ def start_jax(args) -> None:
         cache.mkdir(parents=True, exist_ok=True)
         ignore = out / ".cache" / ".gitignore"
         if not ignore.exists():
-            ignore.write_text("*\n")
+            atomic_write_text(ignore, "*\n")
         jax.config.update("jax_compilation_cache_dir", str(cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
@@ -168,6 +175,7 @@ def cmd_table3(args) -> int:
 def validate_table4(args, ctx):
     check_count("seeds", args.seeds, 1, 10_000_000)
     check_count("beats", args.beats, 1, 100_000)
+    check_continuous_chunk(ctx, args.beats)
     check_speeds(args.speeds, ctx.scene)
     check_strategies(_strategies(args.strategies, TABLE4_STRATEGIES), planners=False)
 
@@ -186,6 +194,7 @@ def cmd_table4(args) -> int:
 def validate_matching(args, ctx):
     check_count("seeds", args.seeds, 1, 10_000_000)
     check_count("beats", args.beats, 1, 100_000)
+    check_continuous_chunk(ctx, args.beats)
     check_count("iters", args.iters, 1, 60)
     check_count("grid-seeds", args.grid_seeds, 0, args.seeds)
     check_count("bt-beats", args.bt_beats, 2, 10_000_000)
@@ -219,6 +228,8 @@ def cmd_reproduce(args) -> int:
     for s in steps:
         if s not in reproduce_study.STUDY_NAMES:
             raise ValueError(f"steps must be among {', '.join(reproduce_study.STUDY_NAMES)}, got {s!r}")
+    for study in ("table4", "matching_speed"):
+        check_continuous_chunk(ctx, SIZES[profile_for(args.quick)][study]["beats"])
     ga = ga_config_from(args, quick=args.quick)
     start_jax(args)
     t0 = time.perf_counter()
@@ -234,6 +245,7 @@ def cmd_report(args) -> int:
     out = Path(args.out)
     if not out.is_dir():
         raise ValueError(f"out must be a results folder, got {out} ({'a file' if out.exists() else 'missing'})")
+    check_output_dir(out, "out")  # REPORT.md and figures/ are written into it
     path = write_report(out, None if args.scene is None else load_scene(args.scene))
     print(f"report: wrote {path}", file=sys.stderr)
     return 0

@@ -13,13 +13,14 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 import jax
 import numpy as np
 
 from ..engine.policies import check_policy, standalone_policies
+from ..engine.simulate import check_run_size
+from ..files import atomic_write_csv, check_figure_file, check_output_file, json_text
 from ..model.scene import ORDERS, check_order, load_scene
 from ..report.kinematics import slot_figure, workspace_figure
 from ..robot.kinematics import workspace_report
@@ -33,6 +34,7 @@ from ..robot.trajectory import (
     sample_moves,
     write_trajectory_csv,
 )
+from ..runtime.sweeps import SEED_LIMIT, check_seed
 from .core import add_scene_args
 
 
@@ -51,8 +53,13 @@ def _check_points(points: int) -> None:
         raise ValueError(f"points must be in [2, 4096], got {points}")
 
 
+def _check_top(top: int) -> None:
+    if top < 0:
+        raise ValueError(f"top must be >= 0, got {top}")
+
+
 def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, default=_json_default))
+    print(json_text(obj, default=_json_default))
 
 
 def _json_default(x):
@@ -77,8 +84,12 @@ def cmd_trajectory(args) -> int:
     _check_points(args.points)
     if not (np.isfinite(args.dt) and 1e-6 <= args.dt <= 1.0):
         raise ValueError(f"dt must be in [1e-6, 1] s, got {args.dt}")
+    _check_top(args.top)
     if args.figure and (args.beat is None or args.slot is None):
         raise ValueError("--figure needs --beat and --slot (the slot whose two moves are drawn)")
+    inputs = (("--events", args.events), ("--scene", args.scene))
+    check_output_file(args.out, "--out", inputs)
+    check_figure_file(args.figure, "--figure", (*inputs, ("--out", args.out)))
     t0 = time.perf_counter()
     moves = moves_from_events(read_events_csv(args.events), scene, args.mode)
     if args.figure and not np.any((moves.beat == args.beat) & (moves.slot == args.slot)):
@@ -105,11 +116,12 @@ def cmd_trajectory(args) -> int:
 # ---------------------------------------------------------------------------------
 def cmd_workspace(args) -> int:
     _x64(args)
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, reachable=False)  # this command shows where the robot does not reach
     if not 2 <= args.grid <= 1001:
         raise ValueError(f"grid must be in [2, 1001], got {args.grid}")
     if not args.cond_singular > 1:
         raise ValueError(f"cond-singular must be > 1, got {args.cond_singular}")
+    check_figure_file(args.figure, "--figure", (("--scene", args.scene),))
     rep = workspace_report(scene, args.grid, args.cond_singular)
     if args.figure:
         workspace_figure(scene, args.grid, args.cond_singular, args.figure)
@@ -137,8 +149,9 @@ def cmd_joint_report(args) -> int:
     _x64(args)
     scene = load_scene(args.scene)
     _check_points(args.points)
-    if args.top < 0:
-        raise ValueError(f"top must be >= 0, got {args.top}")
+    _check_top(args.top)
+    check_seed(args.seed)
+    check_output_file(args.flagged, "--flagged", (("--events", args.events), ("--scene", args.scene)))
     t0 = time.perf_counter()
     if args.events:
         _check_mode(args.mode)
@@ -152,6 +165,9 @@ def cmd_joint_report(args) -> int:
         check_order(args.order)
         if args.beats < 1:
             raise ValueError(f"beats must be >= 1, got {args.beats}")
+        check_run_size(args.beats, scene)
+        if args.chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {args.chunk}")
         speed = scene.belt_speed_mm_s if args.speed is None else args.speed
         peaks, valid, meta = random_beats_peaks(scene, args.beats, args.policy, args.order, speed,
                                                 args.seed, args.points, chunk_size=args.chunk)
@@ -161,7 +177,7 @@ def cmd_joint_report(args) -> int:
                 "order": args.order, "belt_speed_mm_s": speed, "seed": args.seed}
     wall = time.perf_counter() - t0
     if args.flagged:
-        flagged.to_csv(args.flagged, index=False, float_format="%.9g")
+        atomic_write_csv(args.flagged, flagged, float_format="%.9g")
     out = {**head, "work_z_mm": scene.work_z_mm, "points_per_move": 5 * max(2, args.points // 5),
            **rep, "flagged_csv": args.flagged, "wall_s": round(wall, 3)}
     if args.json:
@@ -210,7 +226,7 @@ def register(sub) -> None:
     p.add_argument("--policy", default="greedy", help=f"one of {', '.join(standalone_policies())}")
     p.add_argument("--order", default="bottom_to_top", help=f"placement order: {', '.join(ORDERS)}")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random beats")
+    p.add_argument("--seed", type=int, default=0, help=f"seed of the random beats, in [0, {SEED_LIMIT})")
     p.add_argument("--points", type=int, default=64, help="samples per move (default 64)")
     p.add_argument("--chunk", type=int, default=32, help="beats per jitted chunk (default 32)")
     p.add_argument("--top", type=int, default=10, help="worst moves listed (default 10)")

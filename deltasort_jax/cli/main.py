@@ -3,7 +3,8 @@ one jitted program and writes files.
 
 Subcommands come from the modules in :data:`COMMAND_MODULES`, each with a
 ``register(subparsers)`` function. A ``ValueError`` from a handler is a user error:
-it is printed as ``deltasort: error: ...`` and the exit code is 2.
+it is printed as ``deltasort: error: ...`` and the exit code is 2. Ctrl-C prints
+:data:`INTERRUPTED` and exits 130 (no file is left half-written: they are all atomic).
 
 Order of start-up: the global options ``--devices`` and ``--plugin`` are read first,
 the JAX device count is set (before anything starts JAX's backend), the plugins are
@@ -22,12 +23,17 @@ from . import analysis, core, experiments, kinematics
 from .plugins import load_plugin
 
 COMMAND_MODULES = (core, kinematics, experiments, analysis)
+# the one line of an interrupted command (exit code 130)
+INTERRUPTED = "deltasort: interrupted; finished chunks are kept"
 
 
 def _default_devices() -> int:
     env = os.environ.get("DELTASORT_DEVICES")
     if env:
-        return int(env)
+        try:
+            return int(env)
+        except ValueError as exc:
+            raise ValueError(f"DELTASORT_DEVICES must be an integer in [1, 256], got {env!r}") from exc
     return max(1, min(os.cpu_count() or 1, 8))
 
 
@@ -78,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"deltasort: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: every file is written atomically, sweep chunks as they finish
+        print(INTERRUPTED, file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_csv
+
 EVENT_COLUMNS = (
     "beat", "slot", "item", "status", "t_start_s", "t_pick_s", "pick_x_mm", "pick_y_mm",
     "t_place_s", "place_x_mm", "place_y_mm", "pick_path_mm", "place_path_mm", "policy", "order",
@@ -71,7 +73,7 @@ def events_frame(result, policy: str, order: str) -> pd.DataFrame:
 
 
 def write_events_csv(path: str | Path, df: pd.DataFrame) -> None:
-    df.to_csv(path, index=False, float_format="%.9g")
+    atomic_write_csv(path, df, float_format="%.9g")
 
 
 def read_plan_csv(path: str | Path, n_beats: int, n_items: int) -> np.ndarray:
@@ -86,11 +88,24 @@ def read_plan_csv(path: str | Path, n_beats: int, n_items: int) -> np.ndarray:
         df = pd.read_csv(path)
     except FileNotFoundError as exc:
         raise ValueError(f"plan file not found: {path}") from exc
+    except pd.errors.EmptyDataError as exc:
+        raise ValueError(f"plan {path}: empty file; need the columns beat, item") from exc
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise ValueError(f"plan {path}: not a CSV file ({exc})") from exc
+    except OSError as exc:
+        raise ValueError(f"plan {path}: cannot be read ({exc.strerror})") from exc
     for col in ("beat", "item"):
         if col not in df.columns:
             raise ValueError(f"plan {path}: missing column {col!r} (need beat, item)")
     if "status" in df.columns:
         df = df[df["status"] == "picked"]
+    for col in ("beat", "item"):
+        v = pd.to_numeric(df[col], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(v) | (v != np.floor(v))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"plan {path}: row {df.index[i]}, column {col}: must be an integer, "
+                             f"got {df[col].iloc[i]!r}")
     if "slot" in df.columns:
         df = df.sort_values(["beat", "slot"], kind="stable")
     priority = np.tile(np.arange(n_items) + n_items, (n_beats, 1)).astype(np.int32)

@@ -24,6 +24,8 @@ Times are seconds on the run's clock; positions mm; items move in -x.
 from __future__ import annotations
 
 import functools
+import os
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -425,6 +427,54 @@ def simulate_run_jit(layout_xy, params, priority=None, *, policy="greedy", mode=
     return simulate_run(layout_xy, params, policy, mode, priority, unroll)
 
 
+# The largest run (or sweep chunk of runs) held at once by simulate, joint-report and the
+# experiment commands: beats x items_per_beat <= MAX_RUN_ITEMS, and at most the available
+# memory at RUN_BYTES_PER_ITEM per item (layout, the per-slot event arrays in float64,
+# their NumPy copies and the event table, with room to spare).
+MAX_RUN_ITEMS = 2**24
+RUN_BYTES_PER_ITEM = 512
+
+
+def _free_memory_bytes() -> int | None:
+    """Memory available to a new allocation on this host, bytes: Linux's ``MemAvailable``
+    (free plus reclaimable caches), else the free pages; None where the OS does not say."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_run_size(n_beats: int, scene, name: str = "beats") -> int:
+    """Refuse a run (or a batch of runs) too large to hold: ``n_beats * items_per_beat``
+    items must be at most :data:`MAX_RUN_ITEMS` and fit the free memory at
+    :data:`RUN_BYTES_PER_ITEM` each.
+
+    Args:
+        n_beats: beats held at once (of one run, or of every run of a sweep chunk).
+        scene: the scene (its ``items_per_beat``).
+        name: what the error names (the option that sets ``n_beats``).
+    Returns:
+        ``n_beats``. Raises ``ValueError`` naming ``name`` and the largest allowed value.
+    """
+    n = scene.items_per_beat
+    limit = MAX_RUN_ITEMS // n
+    free = _free_memory_bytes()
+    if free is not None:
+        limit = max(1, min(limit, free // (RUN_BYTES_PER_ITEM * n)))
+    if n_beats > limit:
+        raise ValueError(
+            f"{name} must be <= {limit}, got {n_beats}: one run holds at most {MAX_RUN_ITEMS} items "
+            f"(beats x items_per_beat = {n}) and needs {RUN_BYTES_PER_ITEM} bytes of available memory per item"
+        )
+    return n_beats
+
+
 def check_layout(layout_xy, scene, mode: str) -> np.ndarray:
     """Validate a (K, N, 2) layout before any tracing; returns it as float64."""
     arr = np.asarray(layout_xy, dtype=np.float64)
@@ -450,6 +500,15 @@ def check_layout(layout_xy, scene, mode: str) -> np.ndarray:
         raise ValueError(
             f"in single mode every item must lie inside the workspace at the beat's start, "
             f"x in (x_min_mm, x_max_mm] = ({scene.x_min_mm}, {scene.x_max_mm}]; got x up to {x.max()}"
+        )
+    # a continuous stream's items lie within its extent, x_max + K L_beat, plus one
+    # workspace length of margin; an item further upstream would arrive long after the
+    # run and make its clock meaningless
+    x_far = scene.x_max_mm + arr.shape[0] * scene.beat_length_mm + (scene.x_max_mm - scene.x_min_mm)
+    if mode == "continuous" and np.any(x > x_far):
+        raise ValueError(
+            f"in continuous mode every item must lie within the stream's extent, x <= x_max_mm + "
+            f"beats * beat_length_mm + (x_max_mm - x_min_mm) = {x_far:g} mm; got x up to {x.max()}"
         )
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_csv
 from .scene import Scene
 
 LAYOUT_COLUMNS = ("item", "x_mm", "y_mm")
@@ -60,9 +61,9 @@ def write_layout_csv(path: str | Path, layout_xy) -> None:
     """Write a (K, N, 2) layout as CSV ``item,x_mm,y_mm`` (item = k * N + j)."""
     arr = np.asarray(layout_xy, dtype=np.float64)
     flat = arr.reshape(-1, 2)
-    pd.DataFrame(
+    atomic_write_csv(path, pd.DataFrame(
         {"item": np.arange(flat.shape[0]), "x_mm": flat[:, 0], "y_mm": flat[:, 1]}
-    ).to_csv(path, index=False, float_format="%.6f")
+    ), float_format="%.6f")
 
 
 def read_layout_csv(path: str | Path, scene: Scene) -> np.ndarray:
@@ -75,6 +76,12 @@ def read_layout_csv(path: str | Path, scene: Scene) -> np.ndarray:
         df = pd.read_csv(path)
     except FileNotFoundError as exc:
         raise ValueError(f"layout file not found: {path}") from exc
+    except pd.errors.EmptyDataError as exc:
+        raise ValueError(f"layout {path}: empty file; need the columns {list(LAYOUT_COLUMNS)}") from exc
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise ValueError(f"layout {path}: not a CSV file ({exc})") from exc
+    except OSError as exc:
+        raise ValueError(f"layout {path}: cannot be read ({exc.strerror})") from exc
     missing = [c for c in LAYOUT_COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(f"layout {path}: missing columns {missing}; need {list(LAYOUT_COLUMNS)}")

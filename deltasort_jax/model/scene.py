@@ -25,11 +25,41 @@ from typing import Any, NamedTuple
 import numpy as np
 import tomllib
 
+from .delta import check_band_reachable
 from .motion import accel_phase_time, contraction_slope
 
 ORDERS = ("bottom_to_top", "top_to_bottom")
 BOX_FILLS = ("raster", "serpentine")
 F_UNITS = {"mm": 1.0, "m": 1000.0}
+
+# Finite ranges of the scene's numbers (docs/formats.md#resolved-scene). They keep every
+# value, and every product the motion law and the kinematics form from them (v_max^2,
+# a_max t^2, arm lengths squared, lambda * f), far inside float32 (|x| < 3.4e38), the
+# simulator's default compute dtype.
+MAX_LENGTH_MM = 1e5  # 100 m: the bound of every coordinate and length of a scene, mm
+# name -> (low, high, low included?); the units are in the names
+SCENE_RANGES: dict[str, tuple[float, float, bool]] = {
+    "belt_width_mm": (0.0, MAX_LENGTH_MM, False),
+    "h_mm": (0.0, MAX_LENGTH_MM, False),
+    "v_max_mm_s": (0.0, 1e5, False),  # 100 m/s
+    "a_max_mm_s2": (0.0, 1e8, False),  # about 10^4 g
+    "active_arm_mm": (0.0, MAX_LENGTH_MM, False),
+    "slave_arm_mm": (0.0, MAX_LENGTH_MM, False),
+    "base_radius_mm": (0.0, MAX_LENGTH_MM, False),
+    "plate_radius_mm": (0.0, MAX_LENGTH_MM, False),
+    "pick_dwell_s": (0.0, 3600.0, True),
+    "place_dwell_s": (0.0, 3600.0, True),
+    "item_density_per_m": (0.0, 1e6, False),
+    "box_pitch_x_mm": (0.0, MAX_LENGTH_MM, False),
+    "box_pitch_y_mm": (0.0, MAX_LENGTH_MM, False),
+    "lambda_": (0.0, 1e9, True),
+    "f_offset": (0.0, 1e6, False),
+    "max_joint_speed_rad_s": (0.0, 1e7, False),
+    "max_joint_accel_rad_s2": (0.0, 1e10, False),
+}
+# coordinates: |value| <= MAX_LENGTH_MM (work_z_mm also < 0: below the base)
+COORDINATE_KEYS = ("x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "belt_y_min_mm", "belt_y_max_mm",
+                   "start_xy_mm", "box_center_xy_mm", "work_z_mm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,6 +175,15 @@ class Scene:
         if not (isinstance(self.items_per_beat, int) and 1 <= self.items_per_beat <= 1000):
             raise ValueError(f"items_per_beat must be an integer in [1, 1000], got {self.items_per_beat}")
         _positive("item_density_per_m", self.item_density_per_m)
+        if self.box_fill not in BOX_FILLS:
+            raise ValueError(f"box_fill must be one of {BOX_FILLS}, got {self.box_fill!r}")
+        if self.f_unit not in F_UNITS:
+            raise ValueError(f"f_unit must be one of {tuple(F_UNITS)}, got {self.f_unit!r}")
+        if self.f_offset <= 0:
+            raise ValueError(f"f_offset must be > 0 (in f_unit), got {self.f_offset}")
+        if self.lambda_ < 0:
+            raise ValueError(f"lambda must be >= 0, got {self.lambda_}")
+        _in_ranges(self)
         if self.beat_length_mm > self.x_max_mm - self.x_min_mm:
             raise ValueError(
                 f"beat_length_mm = items_per_beat / density = {self.beat_length_mm} mm must fit "
@@ -155,14 +194,6 @@ class Scene:
                 f"belt_y_min_mm < belt_y_max_mm must lie in [y_min_mm, y_max_mm] = "
                 f"[{self.y_min_mm}, {self.y_max_mm}], got [{self.belt_y_min_mm}, {self.belt_y_max_mm}]"
             )
-        if self.box_fill not in BOX_FILLS:
-            raise ValueError(f"box_fill must be one of {BOX_FILLS}, got {self.box_fill!r}")
-        if self.f_unit not in F_UNITS:
-            raise ValueError(f"f_unit must be one of {tuple(F_UNITS)}, got {self.f_unit!r}")
-        if self.f_offset <= 0:
-            raise ValueError(f"f_offset must be > 0 (in f_unit), got {self.f_offset}")
-        if self.lambda_ < 0:
-            raise ValueError(f"lambda must be >= 0, got {self.lambda_}")
         check_belt_speed(self.belt_speed_mm_s, self)
         if not (self.x_min_mm <= self.start_xy_mm[0] <= self.x_max_mm
                 and self.y_min_mm <= self.start_xy_mm[1] <= self.y_max_mm):
@@ -183,6 +214,7 @@ class Scene:
                     f"slots_mm[{order!r}] must hold items_per_beat = {self.items_per_beat} slots, "
                     f"got {slots.shape[0]}"
                 )
+            _distinct_slots(order, slots)
             outside = ~((slots[:, 0] >= self.x_min_mm) & (slots[:, 0] <= self.x_max_mm)
                         & (slots[:, 1] >= self.y_min_mm) & (slots[:, 1] <= self.y_max_mm))
             if outside.any():
@@ -223,6 +255,34 @@ def _finite(scene: Scene) -> None:
         for x in vals:
             if isinstance(x, float) and not math.isfinite(x):
                 raise ValueError(f"{f.name} must be finite, got {v}")
+
+
+def _in_ranges(scene: Scene) -> None:
+    """The finite ranges of :data:`SCENE_RANGES` and :data:`COORDINATE_KEYS` (slots are
+    checked to lie inside the workspace, hence within the coordinate range, later)."""
+    for name, (lo, hi, lo_included) in SCENE_RANGES.items():
+        v = getattr(scene, name)
+        if not ((lo <= v if lo_included else lo < v) and v <= hi):
+            key = "lambda" if name == "lambda_" else name
+            raise ValueError(f"{key} must be in {'[' if lo_included else '('}{lo:g}, {hi:g}], got {v}")
+    for name in COORDINATE_KEYS:
+        v = getattr(scene, name)
+        if any(abs(x) > MAX_LENGTH_MM for x in (v if isinstance(v, tuple) else (v,))):
+            raise ValueError(f"{name} must lie in [-{MAX_LENGTH_MM:g}, {MAX_LENGTH_MM:g}] mm, got {v}")
+    if not scene.work_z_mm < 0:
+        raise ValueError(f"work_z_mm must be < 0 (below the robot's base), got {scene.work_z_mm}")
+
+
+def _distinct_slots(order: str, slots: np.ndarray) -> None:
+    """Two slots at one point would put two items on top of each other in the box."""
+    _, first, counts = np.unique(slots, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        i = int(first[np.argmax(counts > 1)])
+        j = int(np.flatnonzero(np.all(slots == slots[i], axis=1))[1])
+        raise ValueError(
+            f"slots_mm[{order!r}][{i}] and [{j}] are the same point {slots[i].tolist()}: every slot "
+            f"of a box must be distinct (box_pitch_x_mm, box_pitch_y_mm > 0, no repeated slot)"
+        )
 
 
 def _positive(name: str, value: float) -> None:
@@ -290,7 +350,11 @@ def from_mapping(data: dict[str, Any], base: Scene | None = None) -> Scene:
             pairs = []
             for order, slots in value.items():
                 check_order(order)
-                arr = np.asarray(slots, dtype=np.float64)
+                try:
+                    arr = np.asarray(slots, dtype=np.float64)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"slots_mm[{order!r}] must be a list of [x, y] pairs of numbers, "
+                                     f"got {slots!r}") from exc
                 if arr.ndim != 2 or arr.shape[1] != 2:
                     raise ValueError(f"slots_mm[{order!r}] must be a list of [x, y] pairs")
                 pairs.append((order, tuple(map(tuple, arr.tolist()))))
@@ -300,7 +364,8 @@ def from_mapping(data: dict[str, Any], base: Scene | None = None) -> Scene:
             raise ValueError(f"unknown scene parameter {key!r}")
         default = getattr(base, key)
         if isinstance(default, tuple):
-            if not (isinstance(value, (list, tuple)) and len(value) == len(default)):
+            if not (isinstance(value, (list, tuple)) and len(value) == len(default)
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
                 raise ValueError(f"{key} must be a list of {len(default)} numbers, got {value!r}")
             value = tuple(float(v) for v in value)
         elif isinstance(default, bool) or isinstance(default, str):
@@ -318,12 +383,34 @@ def from_mapping(data: dict[str, Any], base: Scene | None = None) -> Scene:
     return scene.validate()
 
 
-def load_scene(path_or_name: str | Path | None = None) -> Scene:
+def load_scene(path_or_name: str | Path | None = None, reachable: bool = True) -> Scene:
     """Load a scene: ``None`` or ``"paper"`` -> the default, a preset name, or a TOML
-    file whose keys override the defaults."""
+    file whose keys override the defaults.
+
+    Args:
+        path_or_name: the scene.
+        reachable: also require that the robot reaches the whole band its bows sweep
+            (:func:`deltasort_jax.model.delta.check_band_reachable`; every command but
+            ``workspace``, which shows where a robot does not reach).
+    Raises:
+        ValueError: naming the file, the parameter and its allowed range.
+    """
+    scene = _load_scene(path_or_name)
+    if reachable:
+        check_band_reachable(scene)
+    return scene
+
+
+def _load_scene(path_or_name: str | Path | None, chain: tuple[Path, ...] = ()) -> Scene:
+    """:func:`load_scene` without the reachability check; ``chain``: the files whose
+    ``preset`` led here (a preset may not name a file of its own chain)."""
     if path_or_name is None or str(path_or_name) == "paper":
         return Scene().validate()
+    if not str(path_or_name).strip():
+        raise ValueError(f"scene must be a TOML file or one of the presets {preset_names()}, got ''")
     p = Path(path_or_name)
+    if p.is_dir():
+        raise ValueError(f"scene file {p} is a folder; give a TOML file or one of the presets {preset_names()}")
     if not p.exists():
         preset = _PRESET_DIR / f"{path_or_name}.toml"
         if preset.exists():
@@ -332,14 +419,23 @@ def load_scene(path_or_name: str | Path | None = None) -> Scene:
             raise ValueError(
                 f"scene must be a TOML file or one of the presets {preset_names()}, got {path_or_name!r}"
             )
-    with open(p, "rb") as fh:
-        try:
+    try:
+        with open(p, "rb") as fh:
             data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"scene file {p}: invalid TOML: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"scene file {p}: invalid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"scene file {p}: invalid TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    except OSError as exc:
+        raise ValueError(f"scene file {p}: cannot be read ({exc.strerror})") from exc
     base = Scene()
     if "preset" in data:
-        base = load_scene(data.pop("preset"))
+        preset = data.pop("preset")
+        if not isinstance(preset, str):
+            raise ValueError(f"scene file {p}: preset must be a preset name or a TOML file, got {preset!r}")
+        if p.resolve() in chain:
+            raise ValueError(f"scene file {p}: preset {preset!r} leads back to {p} (a preset cycle)")
+        base = _load_scene(preset, (*chain, p.resolve()))
     return from_mapping(data, base)
 
 

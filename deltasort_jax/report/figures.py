@@ -29,6 +29,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
+from ..files import atomic_savefig, read_csv_columns
 from ..studies.figures import SUMMARY, ga_refs
 from ..studies.paper import PAPER_MATCHING_SPEED, TABLE3_STRATEGIES, paper_table
 from ..studies.strategies import canonical_index, get_strategy
@@ -70,7 +71,7 @@ def fig9_speed(t3: pd.DataFrame, path: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
 
 
 def fig8_bow(profile: pd.DataFrame, bow_path: pd.DataFrame, bow: dict, geometry: dict, path: Path) -> None:
@@ -104,7 +105,7 @@ def fig8_bow(profile: pd.DataFrame, bow_path: pd.DataFrame, bow: dict, geometry:
     fig.suptitle(f"Modified trapezoidal motion law: a_max = {geometry['a_max_g']:.2f} g, "
                  f"v_max = {geometry['v_max_mm_s']:g} mm/s")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
 
 
 def layout_sequences(steps: pd.DataFrame, items: pd.DataFrame, summary: dict, path: Path) -> None:
@@ -158,7 +159,7 @@ def layout_sequences(steps: pd.DataFrame, items: pd.DataFrame, summary: dict, pa
     fig.suptitle(f"One beat at {g['layout_speed_mm_s']:g} mm/s (seed {summary['seed']}), "
                  f"scene `{summary['scene']}`")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
 
 
 def lambda_sensitivity(grid: pd.DataFrame, path: Path) -> None:
@@ -201,7 +202,7 @@ def lambda_sensitivity(grid: pd.DataFrame, path: Path) -> None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
 
 
 def matching_speed_fig(ms: pd.DataFrame, path: Path) -> None:
@@ -224,7 +225,7 @@ def matching_speed_fig(ms: pd.DataFrame, path: Path) -> None:
     ax.set(ylabel="matching speed (mm/s)", title="Matching speed over random streams (red: paper)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
 
 
 def ga_convergence(hist: pd.DataFrame, path: Path, bounds: pd.DataFrame | None = None) -> None:
@@ -259,7 +260,7 @@ def ga_convergence(hist: pd.DataFrame, path: Path, bounds: pd.DataFrame | None =
     ax.set(xlabel="generation", title="GA convergence per beat (blue: bottom_to_top, red: top_to_bottom; static belt)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
 
 
 # figure name -> draw(frames of its data files, summary, PNG path)
@@ -290,7 +291,7 @@ def plot_all(out_dir) -> list[str]:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     for name in s["files"]:
-        DRAW[name]([pd.read_csv(out / f) for f in s["data"][name]], s, fig_dir / name)
+        DRAW[name]([read_csv_columns(out / f, ()) for f in s["data"][name]], s, fig_dir / name)
     return list(s["files"])
 
 

@@ -16,6 +16,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
+from ..files import atomic_savefig
 from ..model.scene import Scene
 from ..robot.kinematics import plane_status
 from ..robot.trajectory import check_limits
@@ -88,7 +89,7 @@ def slot_figure(df: pd.DataFrame, scene: Scene, beat: int, slot: int, path: str 
     ax.set(xlabel="t (s)", ylabel="fraction of the joint limit", title="solid: pick, dashed: place")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
 
 
 def workspace_figure(scene: Scene, grid: int, cond_singular: float, path: str | Path) -> None:
@@ -119,4 +120,4 @@ def workspace_figure(scene: Scene, grid: int, cond_singular: float, path: str | 
                ylabel="y (mm)")
         fig.colorbar(im, ax=ax, label="Jacobian condition number")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)

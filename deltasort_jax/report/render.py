@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_text, read_csv_columns, read_json
 from ..model.scene import Scene, from_mapping
-from ..runtime.sweeps import atomic_write_text, is_writer
+from ..runtime.sweeps import is_writer
 from ..studies.paper import (
     PAPER_MATCHING_SPEED,
     PAPER_ST_TEXT,
@@ -60,9 +61,15 @@ def md_table(header: list[str], rows: list[list[Any]]) -> str:
     return "\n".join(out)
 
 
+# the key columns of the results files the report reads (a file without them is corrupted)
+_KEY_COLUMNS = {"table2_beats.csv": ("beat",), "table2_pairs.csv": ()}
+
+
 def _read(out_dir: Path, name: str) -> pd.DataFrame | None:
+    """``out_dir/name`` (None if absent); a ``ValueError`` naming the file if it is
+    unreadable or lacks its key columns (``strategy`` unless :data:`_KEY_COLUMNS` says)."""
     p = Path(out_dir) / name
-    return pd.read_csv(p) if p.exists() else None
+    return read_csv_columns(p, _KEY_COLUMNS.get(name, ("strategy",))) if p.exists() else None
 
 
 def _verdict(ok) -> str:
@@ -349,7 +356,7 @@ def _why(out_dir: Path) -> str:
     path = Path(out_dir) / "table2_structure.json"
     if not path.exists():
         return ""
-    s = json.loads(path.read_text())
+    s = read_json(path)
     text = [
         "**Why.** With the bow path every move climbs and descends h: S(d) = d + 2h - (4 - pi) R, so "
         f"{s['fixed_path_mm']:.0f} mm of every move's path and {s['fixed_time_s'] * 1000:.0f} ms of its duration "

@@ -7,15 +7,16 @@ where the study has not run in the results folder.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
+
+from ..files import read_json
 
 
 def read_summary(out_dir: str | Path, name: str) -> dict | None:
     """The JSON summary ``out_dir/name`` a study wrote, or None where there is none."""
     path = Path(out_dir) / name
-    return json.loads(path.read_text()) if path.exists() else None
+    return read_json(path) if path.exists() else None
 
 
 def section_md(out_dir: str | Path, name: str, title: str, command: str, render: Callable[[dict], str]) -> str:

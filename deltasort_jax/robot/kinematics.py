@@ -45,9 +45,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.delta import PHI_RAD, ik_coefficients
 from ..model.scene import Scene
 
-PHI_RAD = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
 # A reachable configuration is reported as near-singular when its Jacobian condition
 # number or its speed amplification (see :func:`point_status`) exceeds this: some
 # Cartesian direction then needs joint speeds 100 times those of the best direction,
@@ -106,13 +106,8 @@ def _ik_coeffs(p, kin: Kin):
     u = _dirs(p.dtype)
     x_loc = u @ p[:2]  # coordinate along u_i
     y_loc = u[:, 0] * p[1] - u[:, 1] * p[0]  # across u_i
-    a = x_loc + kin.plate_radius_mm - kin.base_radius_mm
-    z = p[2]
-    la, ls = kin.active_arm_mm, kin.slave_arm_mm
-    coef_a = -2.0 * la * a
-    coef_b = 2.0 * la * z
-    coef_c = ls**2 - la**2 - a**2 - y_loc**2 - z**2
-    return coef_a, coef_b, coef_c
+    return ik_coefficients(x_loc, y_loc, p[2], kin.active_arm_mm, kin.slave_arm_mm, kin.base_radius_mm,
+                           kin.plate_radius_mm)
 
 
 def ik_margin(p, kin: Kin):

@@ -37,6 +37,7 @@ import pandas as pd
 
 from ..engine.policies import check_policy, standalone_policies
 from ..engine.simulate import simulate_beat
+from ..files import atomic_write_csv
 from ..model.layouts import random_beats
 from ..model.motion import (
     bow_path_length,
@@ -62,6 +63,7 @@ REQUIRED_EVENT_COLUMNS = (
     "t_place_s", "place_x_mm", "place_y_mm",
 )
 MODES = ("single", "continuous")
+EVENT_STATUSES = ("picked", "missed")  # the status column of docs/formats.md#event-log
 # an event log's move duration must match the motion law to this (float32 logs of long
 # continuous runs carry ~1e-4 s of rounding; a wrong start point costs >= ~10 ms)
 DURATION_TOL_S = 2e-3
@@ -318,10 +320,32 @@ def read_events_csv(path: str | Path) -> pd.DataFrame:
         raise ValueError(f"events file not found: {path}") from exc
     except pd.errors.EmptyDataError as exc:
         raise ValueError(f"events file {path} is empty") from exc
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise ValueError(f"events file {path}: not a CSV file ({exc})") from exc
+    except OSError as exc:
+        raise ValueError(f"events file {path}: cannot be read ({exc.strerror})") from exc
     missing = [c for c in REQUIRED_EVENT_COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(f"events file {path}: missing columns {missing} (docs/formats.md#event-log)")
     return df
+
+
+def _check_indices(index, beat_slot_item: np.ndarray, n_slots: int) -> None:
+    """Beat, slot and item of every picked row are integers >= 0, the slot < ``n_slots``.
+
+    Args:
+        index: (M,) the rows' labels in the log (named in the error).
+        beat_slot_item: (M, 3) the rows' beat, slot and item fields.
+        n_slots: items_per_beat of the scene.
+    """
+    for col, name in enumerate(("beat", "slot", "item")):
+        v = beat_slot_item[:, col]
+        hi = n_slots if name == "slot" else np.inf
+        bad = (v < 0) | (v >= hi) | (v != np.floor(v))
+        if bad.any():
+            i = int(np.argmax(bad))
+            allowed = f"in [0, {n_slots}) (items_per_beat of the scene)" if name == "slot" else ">= 0"
+            raise ValueError(f"events row {index[i]}, column {name}: must be an integer {allowed}, got {v[i]:g}")
 
 
 def moves_from_events(df: pd.DataFrame, scene: Scene, mode: str = "single") -> Moves:
@@ -340,7 +364,13 @@ def moves_from_events(df: pd.DataFrame, scene: Scene, mode: str = "single") -> M
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if "status" in df.columns:
-        rows = df[df["status"].astype(str) == "picked"]
+        status = df["status"].astype(str)
+        unknown = ~status.isin(EVENT_STATUSES).to_numpy()
+        if unknown.any():
+            i = int(np.argmax(unknown))
+            raise ValueError(f"events row {df.index[i]}, column status: must be one of {EVENT_STATUSES}, "
+                             f"got {df['status'].iloc[i]!r}")
+        rows = df[status == "picked"]
     else:
         rows = df
     cols = ["beat", "slot", "item", "t_start_s", "t_pick_s", "pick_x_mm", "pick_y_mm",
@@ -355,6 +385,7 @@ def moves_from_events(df: pd.DataFrame, scene: Scene, mode: str = "single") -> M
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(f"events: picked row {rows.index[i]} has an empty or non-finite field")
+    _check_indices(rows.index, num[:, :3], scene.items_per_beat)
     beat, slot, item, t_start, t_pick, px, py, t_place, qx, qy = num.T
     pick = np.stack([px, py], axis=1)
     place = np.stack([qx, qy], axis=1)
@@ -478,7 +509,7 @@ def sample_moves(moves: Moves, scene: Scene, dt_s: float = 0.001) -> pd.DataFram
 
 
 def write_trajectory_csv(path: str | Path, df: pd.DataFrame) -> None:
-    df.to_csv(path, index=False, float_format="%.10g")
+    atomic_write_csv(path, df, float_format="%.10g")
 
 
 # ---------------------------------------------------------------------------------

@@ -45,7 +45,6 @@ import inspect
 import json
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -60,6 +59,7 @@ from ..engine import policies as _policies
 from ..engine import simulate as _simulate
 from ..engine.policies import get_policy
 from ..engine.simulate import simulate_run
+from ..files import atomic_savez, atomic_write_text, json_text
 from ..model import layouts as _layouts
 from ..model import motion as _motion
 from ..model import scene as _scene
@@ -70,8 +70,6 @@ from .parallel import batch_apply, chunk_plan, get_devices
 # Modules whose source defines the numbers a sweep produces (part of the cache key).
 _SOURCE_MODULES = (_scene, _motion, _policies, _simulate, _layouts, sys.modules[__name__])
 CACHE_FORMAT = 1
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 # ---------------------------------------------------------------------------------
@@ -100,40 +98,6 @@ def is_writer() -> bool:
         return jax.process_index() == 0
     except Exception:  # backend not usable: a single process
         return True
-
-
-def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    """Write ``path`` via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write a text file atomically (complete old or complete new content, never half)."""
-    _atomic_write(Path(path), lambda fh: fh.write(text), mode="w")
-
-
-def atomic_write_csv(path: str | Path, df, float_format: str = "%.10g") -> None:
-    """Write a DataFrame as CSV atomically."""
-    atomic_write_text(path, df.to_csv(index=False, float_format=float_format, lineterminator="\n"))
-
-
-def atomic_savez(path: str | Path, **arrays: np.ndarray) -> None:
-    _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays))
 
 
 # ---------------------------------------------------------------------------------
@@ -231,8 +195,8 @@ def run_chunked(
                 atomic_write_text(ignore, "*\n")
             meta = folder / "meta.json"
             if not meta.exists():
-                atomic_write_text(meta, json.dumps({"name": name, "config": full_config},
-                                                   indent=1, sort_keys=True, default=str))
+                atomic_write_text(meta, json_text({"name": name, "config": full_config},
+                                                  indent=1, sort_keys=True, default=str))
     parts: list[dict[str, np.ndarray] | None] = [None] * n_chunks
     bar = _progress_bar(n, name, progress, unit)
     try:
@@ -314,7 +278,7 @@ def beats_for_seeds(seeds, scene, n_beats: int, stream: bool, dtype=np.float32) 
     the ``simulate`` command draws for the same seed.
     """
     seeds = np.asarray(seeds)
-    keys = jax.vmap(jax.random.PRNGKey)(seeds.astype(np.int32))
+    keys = jax.vmap(jax.random.PRNGKey)(seeds.astype(np.uint32))  # the keys PRNGKey(int) gives
     out = jax.vmap(lambda k: random_beats(k, scene, n_beats, stream, dtype))(keys)
     return np.asarray(out)
 
@@ -375,10 +339,15 @@ class Design:
                 "lams": self.lams}
 
 
+# Seeds are 32-bit PRNG seeds with room for 2^24 examples: a sweep's layout seed is
+# ``seed + i`` (a uint32), so every command takes seeds in [0, SEED_LIMIT).
+SEED_LIMIT = 2**32 - 2**24
+
+
 def check_seed(seed: int, name: str = "seed") -> int:
-    """Seeds are non-negative int32 (a layout seed is ``seed + i``)."""
-    if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**31 - 2**24):
-        raise ValueError(f"{name} must be an integer in [0, {2**31 - 2**24}), got {seed!r}")
+    """The one seed check of every command: an integer in [0, :data:`SEED_LIMIT`)."""
+    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < SEED_LIMIT):
+        raise ValueError(f"{name} must be an integer in [0, {SEED_LIMIT}), got {seed!r}")
     return int(seed)
 
 

@@ -31,6 +31,7 @@ from ..planners import get_planner, plan_run, resolve_params
 from ..planners.assignment import static_optimum
 from ..planners.ga import GAConfig, check_config
 from ..runtime.parallel import batch_apply, get_devices
+from ..runtime.sweeps import check_seed
 from .context import check_count
 from .paper import CYCLE_BUDGET_S, PAPER_ST_TEXT
 
@@ -51,15 +52,20 @@ def run_bench(scene, policy: str, batch: int, *, order: str = "bottom_to_top", s
         order: placement order.
         speed: belt speed, mm/s (default: the scene's).
         seed: seed of the random beats (and of the GA).
-        repeats: timed repeats of a policy (the best is reported).
-        numpy_batch: beats of the NumPy policy baseline (default: the whole batch).
-        numpy_beats: beats of the NumPy GA baseline.
+        repeats: timed repeats of a policy, in [1, 1000] (the best is reported).
+        numpy_batch: beats of the NumPy policy baseline, >= 1, at most the batch (default: the
+            whole batch).
+        numpy_beats: beats of the NumPy GA baseline, in [0, batch].
         ga_config: the GA's :class:`GAConfig` (default: the paper's sizes).
     Returns:
         the bench dict (``docs/formats.md#bench-json``).
     """
     check_policy(policy, BENCH_POLICIES + BENCH_PLANNERS)
     check_count("batch", batch, 1, 10_000_000)
+    check_seed(seed)
+    check_count("repeats", repeats, 1, 1000)
+    if numpy_batch is not None:
+        check_count("numpy-batch", numpy_batch, 1, 10_000_000)
     speed = scene.belt_speed_mm_s if speed is None else speed
     make_params(scene, order, speed)
     if policy == "ga":

@@ -12,7 +12,6 @@ the report section is :mod:`deltasort_jax.report.bounds`.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import jax
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, Scene, load_scene, make_params
 from ..planners import plan_run
@@ -155,6 +155,8 @@ def summarize(df):
         fs = g["bt_fs_s"].to_numpy()
         d = {"order": order, "belt_speed_mm_s": float(speed), "beats": int(len(g)),
              "mean_bt_fs_s": float(fs.mean())}
+        if len(g) < 2:
+            d["gain_ci95_reason"] = "one beat: the 95 % intervals of the gains are null"
         cols = {"greedy_nc": "bt_greedy_nc_s", "greedy": "bt_greedy_s", "ga": "bt_ga_s",
                 "assignment": "bt_assignment_s", "best_known": "bt_best_known_s",
                 "lower_bound": "bt_lower_bound_s", "opt_exact": "bt_opt_exact_s"}
@@ -208,12 +210,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         raise ValueError(f"ga_beats must be in [0, beats={n_beats}], got {n_ga}")
     layout = random_beats(jax.random.PRNGKey(seed), sc, n_beats, dtype=_dtype())
     df, hist = evaluate_bounds(sc, layout, ga_beats=n_ga, seed=seed, progress=progress, return_ga_history=True)
-    df.to_csv(out / "bounds.csv", index=False, float_format="%.6f")
+    atomic_write_csv(out / "bounds.csv", df, float_format="%.6f")
     if hist is not None:
-        hist.to_csv(out / "bounds_ga_history.csv", index=False, float_format="%.6f")
+        atomic_write_csv(out / "bounds_ga_history.csv", hist, float_format="%.6f")
     summary = {"scene": sc.name, "seed": seed, "quick": quick, "beats": n_beats, "ga_beats": n_ga,
                "lambda": sc.lambda_,
                "results": summarize(df), "paper_gain_pct": PAPER_GAINS_PCT,
                "wall_s": round(time.perf_counter() - t0, 2)}
-    (out / SUMMARY).write_text(json.dumps(summary, indent=2))
+    atomic_write_text(out / SUMMARY, json_text(summary))
     return summary

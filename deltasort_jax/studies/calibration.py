@@ -64,6 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, Scene, load_scene, make_params
 from ..planners.assignment import assign, static_costs
@@ -575,21 +576,22 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     df["joint_accel_peak_rad_s2"] = stats["joint"]["accel"]
     df["joint_speed_peak_rad_s"] = stats["joint"]["speed"]
     df["within_joint_limits"] = stats["joint"]["ok"]
-    df.sort_values("rank").to_csv(out / "calibration.csv", index=False, float_format="%.6g")
+    atomic_write_csv(out / "calibration.csv", df.sort_values("rank"), float_format="%.6g")
 
     # the joint limits of the Delta robot (Table 1 arms, scene's joint speed / acceleration
     # limits): walk down the ranking and keep the first top_k candidates within them
     ranked = np.argsort(scores, kind="stable")
     joint = {}
     top = []
-    unchecked = {"ok": True, "max_joint_accel_rad_s2": math.nan, "max_joint_speed_rad_s": math.nan,
-                 "checked": False}
+    # --quick skips the check: not "ok", not failed; such candidates are kept in the ranking
+    unchecked = {"ok": None, "max_joint_accel_rad_s2": None, "max_joint_speed_rad_s": None,
+                 "checked": False, "reason": "not checked (--quick)"}
     for ci in ranked[: size["joint_checked"]]:
         if ci == 0:
             continue
         joint[int(ci)] = unchecked if quick else joint_check(candidate_scene(phys, int(ci), base), beats=4,
                                                              seed=seed)
-        if joint[int(ci)]["ok"]:
+        if not joint[int(ci)]["checked"] or joint[int(ci)]["ok"]:
             top.append(int(ci))
         if len(top) == top_k:
             break
@@ -616,12 +618,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
             r[f"{s}_sd_7_s"] = float(st2[s]["sd"][j])
         rows.append(r)
     top_df = pd.DataFrame(rows)
-    top_df.to_csv(out / "calibration_top.csv", index=False, float_format="%.6g")
+    atomic_write_csv(out / "calibration_top.csv", top_df, float_format="%.6g")
 
     best_c = int(sel[best_local])
     best_scene = candidate_scene(phys, best_c, base) if best_c != 0 else base
-    (out / "paper_fit.toml").write_text(scene_toml(best_scene, phys, best_c, float(sc2[best_local]),
-                                                   float(sc2[0]), seed))
+    atomic_write_text(out / "paper_fit.toml", scene_toml(best_scene, phys, best_c, float(sc2[best_local]),
+                                                         float(sc2[0]), seed))
     # can any scene of the space reach the paper's gains? maximise the static optimal gain
     mg_c, mg_g, mg_fs = max_gain_search(base, seed, *size["max_gain"])
     ok = (mg_fs.mean(1) >= 26.0) & (mg_fs.mean(1) <= 30.0)
@@ -631,7 +633,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
     # re-measure the chosen one on the fresh beats, with the simulated GRS as well
     g_re, fs_re = static_gain(mg_c.take(np.array([mg_i])), unit2, base, return_fs=True)
     bt_mg = simulate_candidates(mg_c.take(np.array([mg_i])), unit2[:min(len(unit2), 48)], base, speeds=(7.0,))
-    (out / "max_gain.toml").write_text(scene_toml(mg_scene, mg_phys, 0, math.nan, math.nan, seed).replace(
+    atomic_write_text(out / "max_gain.toml", scene_toml(mg_scene, mg_phys, 0, math.nan, math.nan, seed).replace(
         "fitted to Tables 2-3", "of largest static optimal gain over FS (not a fit)"))
     targets = paper_targets()
     summary_kin = {name: _kinematic_check(sc_) for name, sc_ in (("best_fit", best_scene), ("max_gain", mg_scene))}
@@ -661,12 +663,12 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, n
         "paper_gain_pct": PAPER_GAINS_PCT,
         "kinematic_check": summary_kin,
         "share_within_joint_limits": float(np.mean(stats["joint"]["ok"])),
-        "joint_limit_checked": len(joint) - 1, "joint_limit_failed": int(sum(not v["ok"] for k, v in joint.items() if k)),
+        "joint_limit_checked": len(joint) - 1, "joint_limit_failed": int(sum(v["checked"] and not v["ok"] for k, v in joint.items() if k)),
         "best_joint": joint[best_c], "default_joint": joint[0],
         "wall_s": {"search": round(t_search, 2), "rescore": round(t_rescore, 2),
                    "total": round(time.perf_counter() - t0, 2)},
     }
-    (out / SUMMARY).write_text(json.dumps(summary, indent=2))
+    atomic_write_text(out / SUMMARY, json_text(summary))
     return summary
 
 

@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_csv
 from ..model.scene import Scene
-from ..runtime.sweeps import atomic_write_csv, is_writer
+from ..runtime.sweeps import is_writer
 
 
 @dataclasses.dataclass

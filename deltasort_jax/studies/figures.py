@@ -24,7 +24,6 @@ The formats are described in ``docs/formats.md#experiment-outputs``.
 from __future__ import annotations
 
 import functools
-import json
 import time
 from pathlib import Path
 
@@ -33,12 +32,12 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_csv, atomic_write_text, json_text, read_csv_columns
 from ..model.layouts import random_beats
 from ..model.motion import bow_path_length, bow_point, modified_trapezoid_duration, modified_trapezoid_profile
 from ..model.scene import Params, Scene, load_scene, make_params
 from ..runtime.evaluate import BeatSummary, fs_beats, single_beats, stack_params
 from ..runtime.progress import progress_bar
-from ..runtime.sweeps import atomic_write_csv, atomic_write_text
 from .bounds import evaluate_bounds
 from .calibration import G_MM_S2
 from .paper import TABLE3_SPEEDS, TABLE3_STRATEGIES, paper_table
@@ -47,6 +46,8 @@ from .strategies import get_strategy
 
 SUMMARY = "figures_summary.json"
 TABLE3_DATA = "figures_table3_data.csv"
+# the columns of table3.csv (or TABLE3_DATA) that Fig. 9 draws
+FIG9_COLUMNS = ("strategy", "v_conveyor_mm_s", "mean_beat_time_s", "sd_beat_time_s", "conveyor_distance_mm")
 BOW_PROFILE = "figures_bow.csv"
 BOW_PATH = "figures_bow_path.csv"
 LAYOUT = "figures_layout.csv"
@@ -256,7 +257,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     bar = progress_bar(4, "figures", progress)
 
     if (out / "table3.csv").exists():
-        t3 = pd.read_csv(out / "table3.csv")
+        t3 = read_csv_columns(out / "table3.csv", FIG9_COLUMNS)
         data["fig9_speed.png"] = ["table3.csv"]
         notes["fig9"] = "data from table3.csv"
     else:
@@ -325,5 +326,5 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
                "fig9_slope_s_per_mm_s": slopes, "paper_fig9_slope_s_per_mm_s": speed_slopes(paper_table(3)),
                "bow": bow, "layout_beat_time_s": seq, "data": data, "geometry": geometry,
                "wall_s": round(time.perf_counter() - t0, 2)}
-    atomic_write_text(out / SUMMARY, json.dumps(summary, indent=2))
+    atomic_write_text(out / SUMMARY, json_text(summary))
     return summary

@@ -22,7 +22,6 @@ continuous runs of K beats (Table 4's setting).
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 import optax
 import pandas as pd
 
+from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.layouts import random_layouts
 from ..model.scene import ORDERS, Scene, load_scene, make_params
 from ..runtime.evaluate import continuous_runs, stack_params, surrogate_value_and_grad
@@ -228,7 +228,6 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     """
     t_start = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     size = SIZES[profile_for(quick)]["lambda_search"]
     n_beats = beats if beats is not None else size["beats"]
@@ -239,12 +238,18 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
     for name, val, lo in (("beats", n_beats, 2), ("seeds", n_seeds, 1), ("steps", n_steps, 1)):
         if val < lo:
             raise ValueError(f"{name} must be >= {lo}, got {val}")
+    if len(np.unique(spd)) < 2:
+        raise ValueError(
+            f"speeds must list at least 2 distinct belt speeds (a matching speed is the largest speed of "
+            f"the grid without a miss: one speed cannot place it), got {spd.tolist()}"
+        )
     if 0.0 not in lams:
         lams = (0.0, *lams)
+    out.mkdir(parents=True, exist_ok=True)
     runs = lambda_grid(sc, lams, spd, n_beats, n_seeds, seed, progress=progress)
-    runs.to_csv(out / "lambda_runs.csv", index=False, float_format="%.6f")
+    atomic_write_csv(out / "lambda_runs.csv", runs, float_format="%.6f")
     table = grid_table(runs)
-    table.to_csv(out / "lambda_grid.csv", index=False, float_format="%.6f")
+    atomic_write_csv(out / "lambda_grid.csv", table, float_format="%.6f")
     t_grid = time.perf_counter() - t_start
 
     # gradient tuner at the speeds where lambda can matter: around GRS-NC's matching speed
@@ -259,7 +264,7 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         grid_best[o] = best_lambda(table, strat)
     lam0 = sc.lambda_ if sc.lambda_ > 0 else 100.0
     lam_opt, traj = tune_lambda(sc, streams, tune_speeds, lam0, n_steps, min(n_seeds, 2), progress=progress)
-    pd.DataFrame(traj).to_csv(out / "lambda_tuning.csv", index=False, float_format="%.6g")
+    atomic_write_csv(out / "lambda_tuning.csv", pd.DataFrame(traj), float_format="%.6g")
     t_tune = time.perf_counter() - t_start - t_grid
 
     # exact score of the tuned lambda (same compiled program as the grid)
@@ -312,5 +317,5 @@ def run(out_dir, *, quick: bool, seed: int, progress: bool = True, scene=None, b
         "wall_s": {"grid": round(t_grid, 2), "tuner": round(t_tune, 2),
                    "total": round(time.perf_counter() - t_start, 2)},
     }
-    (out / SUMMARY).write_text(json.dumps(summary, indent=2))
+    atomic_write_text(out / SUMMARY, json_text(summary))
     return summary

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import importlib.metadata
-import json
 import math
 import os
 import platform
@@ -28,7 +27,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..runtime.sweeps import atomic_write_text, is_writer
+from ..files import atomic_write_text, json_text
+from ..runtime.sweeps import is_writer
 from . import bounds, calibration, figures, lambda_search
 from .context import Context
 from .matching_speed import run_matching_speed
@@ -184,5 +184,5 @@ def run(ctx: Context, *, seed: int, profile: str, ga_config=None, steps=None,
         "total_wall_s": round(time.perf_counter() - t_start, 3),
     }
     if is_writer():
-        atomic_write_text(out / "manifest.json", json.dumps(_jsonable(manifest), indent=2) + "\n")
+        atomic_write_text(out / "manifest.json", json_text(_jsonable(manifest)) + "\n")
     return manifest

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ..files import atomic_write_text, json_text
 from ..model.motion import accel_phase_time
 from ..planners.ga import GAConfig
-from ..runtime.sweeps import atomic_write_text, check_seed, is_writer
+from ..runtime.sweeps import check_seed, is_writer
 from .context import Context, check_count, check_speeds
 from .paper import TABLE2_EXTRA, TABLE2_STRATEGIES, paper_table2_stats
 from .runs import (
@@ -212,7 +212,7 @@ def run_table2(ctx: Context, *, seed: int = 0, beats: int = 1000, protocol_beats
     ctx.write_csv("table2_pairs.csv", paired_comparisons(samples))
     if is_writer():
         atomic_write_text(ctx.out_dir / "table2_structure.json",
-                          json.dumps(fixed_shares(ctx.scene, samples.get("FS1")), indent=2) + "\n")
+                          json_text(fixed_shares(ctx.scene, samples.get("FS1"))) + "\n")
     return {"strategies": list(strategies), "beats": beats, "protocol_beats": protocol_beats,
             "ges_beats": ges_beats if run_ges else 0, "speed_mm_s": speed, "seed": seed,
             "ga_note": ga_note,
