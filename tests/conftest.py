@@ -59,6 +59,31 @@ def pytest_unconfigure(config):
 
 
 # ---------------------------------------------------------------------------------
+# scheduling on the pytest-xdist workers (``-n 2 --dist loadgroup``, pyproject.toml)
+# ---------------------------------------------------------------------------------
+# a test file runs on one worker (its module fixtures are built once); files that
+# compile the same programs run on the same worker (the compiled programs stay in
+# memory), e.g. the engine batches of tests/conftest.py's ``engine`` fixture
+GROUPS = {
+    "test_simulate.py": "engine", "test_reference.py": "engine", "test_numpy_batch.py": "engine",
+    "test_reproduce.py": "sweeps", "test_tables.py": "sweeps",
+}
+# the longest groups first (about 80, 50, 30, 30, 25, 20 s on 2 busy cores), the short
+# files after them in file order, so that no worker is left alone with a long one
+FIRST = ("engine", "test_ga.py", "test_sweeps.py", "sweeps", "test_figures.py", "test_parallel.py",
+         "test_trajectory.py", "test_plugins.py", "test_motion.py", "test_lambda_search.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    group = {item: GROUPS.get(item.path.name, item.path.name) for item in items}
+    rank = {name: i for i, name in enumerate(FIRST)}
+    items.sort(key=lambda item: rank.get(group[item], len(FIRST)))  # stable: file order kept otherwise
+    if config.pluginmanager.hasplugin("xdist"):
+        for item in items:
+            item.add_marker(pytest.mark.xdist_group(group[item]))
+
+
+# ---------------------------------------------------------------------------------
 # invariants of a simulated run, shared by the engine and the reference tests
 # ---------------------------------------------------------------------------------
 def _move_time(d, p):

@@ -352,7 +352,8 @@ def test_reference_simulator__matches_the_engine_in_single_beats(speed):
     params, layout = _params(speed), _layout(K, seed=2)
     p = ref.NpParams.of(params)
     rng = np.random.default_rng(0)
-    pri = np.stack([rng.permutation(SCENE.items_per_beat) for _ in range(K)])
+    # int32 like the planners' priorities: the order replay's program is already compiled
+    pri = np.stack([rng.permutation(SCENE.items_per_beat) for _ in range(K)]).astype(np.int32)
     for policy in ("order", "fs", "greedy"):
         eng = _sim(layout, params, policy, pri if policy == "order" else None)
         for k in range(K):
@@ -386,7 +387,7 @@ def test_reference_ga__plans_replay_and_vectorized_form_is_identical():
         np.testing.assert_allclose(loop[name], vec[name], atol=1e-9)
     assert _is_perm(loop["perm"], SCENE.items_per_beat)
     assert np.all(np.diff(loop["history"], axis=1) <= 0)
-    replay = _sim(layout, params, "order", np.stack([ref.ranks_of(q) for q in loop["perm"]]))
+    replay = _sim(layout, params, "order", np.stack([ref.ranks_of(q) for q in loop["perm"]]).astype(np.int32))
     np.testing.assert_allclose(replay.beat_time_s, loop["beat_time_s"], atol=1e-9)
     fs = _sim(layout, params, "fs")
     assert np.all(loop["fitness"] <= np.asarray(fs.beat_time_s) + 1e-9)  # seeded

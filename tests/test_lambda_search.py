@@ -20,6 +20,9 @@ from deltasort_jax.studies import lambda_search as ls
 
 SCENE = load_scene()
 K = 3  # beats per continuous run in these tests (one compile of each program)
+# temperature (mm), reach scale (mm), miss penalty (s) of the surrogate, typed as the study
+# passes them: Python floats would be weakly typed, another program than tune-lambda's
+SOFT = (np.float64(2.0), np.float64(1.0), np.float64(2.0))
 
 
 def _stream(seed, k=K):
@@ -66,15 +69,15 @@ def test_surrogate__gradient_in_lambda_is_finite_and_responds_near_the_matching_
     streams = np.stack([_stream(2), _stream(3)])
     params = stack_params([make_params(SCENE, o, 8.6, 100.0, dtype=np.float64) for o in ls.ORDERS])
     obj, grad = evaluate.surrogate_value_and_grad(np.log([100.0, 100.0]), np.array([0, 1]), streams, params,
-                                            2.0, 1.0, 2.0, n_orders=2)
+                                                  *SOFT, n_orders=2)
     assert np.all(np.isfinite(obj)) and np.all(np.isfinite(grad))
     assert np.any(np.abs(grad) > 0)
     # the forward-mode derivative agrees with a central difference of the same surrogate
     h = 1e-4
     up, _ = evaluate.surrogate_value_and_grad(np.log([100.0, 100.0]) + h, np.array([0, 1]), streams, params,
-                                        2.0, 1.0, 2.0, n_orders=2)
+                                              *SOFT, n_orders=2)
     dn, _ = evaluate.surrogate_value_and_grad(np.log([100.0, 100.0]) - h, np.array([0, 1]), streams, params,
-                                        2.0, 1.0, 2.0, n_orders=2)
+                                              *SOFT, n_orders=2)
     np.testing.assert_allclose(grad, (up - dn) / (2 * h), rtol=0.05, atol=1e-6)
 
 

@@ -87,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # Ctrl-C: every file is written atomically, sweep chunks as they finish
         print(INTERRUPTED, file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `deltasort scene | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail too
+        return 141
 
 
 if __name__ == "__main__":
