@@ -253,6 +253,34 @@ def json_text(obj: Any, indent: int | None = 2, default: Callable[[Any], Any] | 
 # ---------------------------------------------------------------------------------
 # reading back the tool's own CSVs
 # ---------------------------------------------------------------------------------
+def read_input_csv(path: str | Path, what: str, columns: Iterable[str]) -> pd.DataFrame:
+    """Read a CSV the user gave (a layout, a plan, an event log) that must have ``columns``.
+
+    Args:
+        path: the file.
+        what: what it is, for the messages (``layout``, ``plan``, ``events``).
+        columns: the columns the reader needs.
+    Raises:
+        ValueError: naming ``what``, the file and the problem (missing, empty, not a
+            CSV, unreadable, columns missing).
+    """
+    need = list(columns)
+    try:
+        df = pd.read_csv(path)
+    except FileNotFoundError as exc:
+        raise ValueError(f"{what} file not found: {path}") from exc
+    except pd.errors.EmptyDataError as exc:
+        raise ValueError(f"{what} {path}: empty file; need the columns {need}") from exc
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{what} {path}: not a CSV file ({exc})") from exc
+    except OSError as exc:
+        raise ValueError(f"{what} {path}: cannot be read ({exc.strerror})") from exc
+    missing = [c for c in need if c not in df.columns]
+    if missing:
+        raise ValueError(f"{what} {path}: missing columns {missing}; need {need}")
+    return df
+
+
 def read_csv_columns(path: str | Path, columns: Iterable[str]) -> pd.DataFrame:
     """Read a CSV that must have ``columns``; a ``ValueError`` naming the file otherwise.
 

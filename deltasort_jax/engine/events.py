@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..files import atomic_write_csv
+from ..files import atomic_write_csv, read_input_csv
 
 EVENT_COLUMNS = (
     "beat", "slot", "item", "status", "t_start_s", "t_pick_s", "pick_x_mm", "pick_y_mm",
@@ -84,19 +84,7 @@ def read_plan_csv(path: str | Path, n_beats: int, n_items: int) -> np.ndarray:
     by ``beat`` then ``slot`` (or file order), give each beat's pick sequence.
     Items a plan does not mention go last, in index order.
     """
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError as exc:
-        raise ValueError(f"plan file not found: {path}") from exc
-    except pd.errors.EmptyDataError as exc:
-        raise ValueError(f"plan {path}: empty file; need the columns beat, item") from exc
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise ValueError(f"plan {path}: not a CSV file ({exc})") from exc
-    except OSError as exc:
-        raise ValueError(f"plan {path}: cannot be read ({exc.strerror})") from exc
-    for col in ("beat", "item"):
-        if col not in df.columns:
-            raise ValueError(f"plan {path}: missing column {col!r} (need beat, item)")
+    df = read_input_csv(path, "plan", ("beat", "item"))
     if "status" in df.columns:
         df = df[df["status"] == "picked"]
     for col in ("beat", "item"):

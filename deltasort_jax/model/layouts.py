@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from ..files import atomic_write_csv
+from ..files import atomic_write_csv, read_input_csv
 from .scene import Scene
 
 LAYOUT_COLUMNS = ("item", "x_mm", "y_mm")
@@ -72,19 +72,7 @@ def read_layout_csv(path: str | Path, scene: Scene) -> np.ndarray:
     Items are ordered by ``item``; within each beat they are re-sorted by x
     ascending if they are not already (the beat's numbering convention).
     """
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError as exc:
-        raise ValueError(f"layout file not found: {path}") from exc
-    except pd.errors.EmptyDataError as exc:
-        raise ValueError(f"layout {path}: empty file; need the columns {list(LAYOUT_COLUMNS)}") from exc
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise ValueError(f"layout {path}: not a CSV file ({exc})") from exc
-    except OSError as exc:
-        raise ValueError(f"layout {path}: cannot be read ({exc.strerror})") from exc
-    missing = [c for c in LAYOUT_COLUMNS if c not in df.columns]
-    if missing:
-        raise ValueError(f"layout {path}: missing columns {missing}; need {list(LAYOUT_COLUMNS)}")
+    df = read_input_csv(path, "layout", LAYOUT_COLUMNS)
     if df.empty:
         raise ValueError(f"layout {path}: no items")
     vals = df[list(LAYOUT_COLUMNS)].apply(pd.to_numeric, errors="coerce")

@@ -37,7 +37,7 @@ import pandas as pd
 
 from ..engine.policies import check_policy, standalone_policies
 from ..engine.simulate import simulate_beat
-from ..files import atomic_write_csv
+from ..files import atomic_write_csv, read_input_csv
 from ..model.layouts import random_beats
 from ..model.motion import (
     bow_path_length,
@@ -314,19 +314,7 @@ class Moves(NamedTuple):
 
 def read_events_csv(path: str | Path) -> pd.DataFrame:
     """Read an event log; ``ValueError`` if missing or without the needed columns."""
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError as exc:
-        raise ValueError(f"events file not found: {path}") from exc
-    except pd.errors.EmptyDataError as exc:
-        raise ValueError(f"events file {path} is empty") from exc
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise ValueError(f"events file {path}: not a CSV file ({exc})") from exc
-    except OSError as exc:
-        raise ValueError(f"events file {path}: cannot be read ({exc.strerror})") from exc
-    missing = [c for c in REQUIRED_EVENT_COLUMNS if c not in df.columns]
-    if missing:
-        raise ValueError(f"events file {path}: missing columns {missing} (docs/formats.md#event-log)")
+    df = read_input_csv(path, "events", REQUIRED_EVENT_COLUMNS)
     return df
 
 
