@@ -278,8 +278,11 @@ def register(sub) -> None:
                                    "(table2_stats.csv): mean, SD, 95 % t-interval, gain over FS with a "
                                    "paired interval, planning time per beat and per step.")
     add_common(p)
-    p.add_argument("--beats", type=int, default=1000, help="single beats for the statistics (default 1000)")
-    p.add_argument("--protocol-beats", type=int, default=10, help="beats of the paper's protocol (default 10)")
+    full = SIZES["full"]
+    p.add_argument("--beats", type=int, default=full["table2"]["beats"],
+                   help=f"single beats for the statistics (default {full['table2']['beats']})")
+    p.add_argument("--protocol-beats", type=int, default=full["table2"]["protocol_beats"],
+                   help=f"beats of the paper's protocol (default {full['table2']['protocol_beats']})")
     p.add_argument("--ges-beats", type=int, default=SIZES["full"]["table2"]["ges_beats"],
                    help="beats planned by the GA per GES strategy (the first of the sample; default "
                         f"{SIZES['full']['table2']['ges_beats']}; the GA takes ~0.11 s per beat batched on 2 idle "
@@ -295,7 +298,8 @@ def register(sub) -> None:
                                    "(speed x beat time) at each speed, one vmapped program over speeds x "
                                    "layouts per policy (table3.csv, table3_trend.csv).")
     add_common(p)
-    p.add_argument("--beats", type=int, default=1000, help="single beats per speed (default 1000)")
+    p.add_argument("--beats", type=int, default=full["table3"]["beats"],
+                   help=f"single beats per speed (default {full['table3']['beats']})")
     p.add_argument("--speeds", type=float, nargs="+", default=list(TABLE3_SPEEDS),
                    help="belt speeds, mm/s (default 6 6.5 7 7.5 8 8.5)")
     p.add_argument("--strategies", nargs="+", default=None,
@@ -307,8 +311,10 @@ def register(sub) -> None:
                                    "at each speed: success rate (no missed item; the paper's slashes) and "
                                    "total time over the successful streams (table4.csv, table4_runs.csv).")
     add_common(p)
-    p.add_argument("--seeds", type=int, default=200, help="random streams per speed (default 200)")
-    p.add_argument("--beats", type=int, default=50, help="beats per run (default 50)")
+    p.add_argument("--seeds", type=int, default=full["table4"]["seeds"],
+                   help=f"random streams per speed (default {full['table4']['seeds']})")
+    p.add_argument("--beats", type=int, default=full["table4"]["beats"],
+                   help=f"beats per run (default {full['table4']['beats']})")
     p.add_argument("--speeds", type=float, nargs="+", default=list(TABLE4_SPEEDS),
                    help="belt speeds, mm/s (default 6.5 7 7.14 7.41 7.5 7.72 8 8.5)")
     p.add_argument("--strategies", nargs="+", default=None,
@@ -321,27 +327,29 @@ def register(sub) -> None:
                                    "over all streams; a grid check of monotonicity on --grid-seeds "
                                    "streams; the paper's estimate L_beat / BT beside it.")
     add_common(p)
-    p.add_argument("--seeds", type=int, default=200, help="random streams (default 200)")
-    p.add_argument("--beats", type=int, default=50, help="beats per run (default 50)")
+    ms = full["matching_speed"]
+    p.add_argument("--seeds", type=int, default=ms["seeds"], help=f"random streams (default {ms['seeds']})")
+    p.add_argument("--beats", type=int, default=ms["beats"], help=f"beats per run (default {ms['beats']})")
     p.add_argument("--bracket", type=float, nargs=2, default=[4.0, 12.0], metavar=("LO", "HI"),
                    help="bisection bracket, mm/s (default 4 12)")
-    p.add_argument("--iters", type=int, default=10,
+    p.add_argument("--iters", type=int, default=ms["iters"],
                    help="bisection steps (default 10: tolerance (HI - LO) / 2^10 = 0.008 mm/s)")
-    p.add_argument("--grid-seeds", type=int, default=16,
-                   help="streams checked on a speed grid for monotonicity (default 16)")
-    p.add_argument("--grid-step", type=float, default=0.1, help="grid step, mm/s (default 0.1)")
-    p.add_argument("--bt-beats", type=int, default=1000,
-                   help="single beats for BT at 7 mm/s in L_beat / BT (default 1000)")
+    p.add_argument("--grid-seeds", type=int, default=ms["grid_seeds"],
+                   help=f"streams checked on a speed grid for monotonicity (default {ms['grid_seeds']})")
+    p.add_argument("--grid-step", type=float, default=ms["grid_step"],
+                   help=f"grid step, mm/s (default {ms['grid_step']:g})")
+    p.add_argument("--bt-beats", type=int, default=ms["bt_beats"],
+                   help=f"single beats for BT at 7 mm/s in L_beat / BT (default {ms['bt_beats']})")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(MATCHING_STRATEGIES)})")
     p.set_defaults(func=cmd_matching_speed)
 
     p = sub.add_parser("reproduce", help="every experiment, then REPORT.md and manifest.json",
-                       description="Run table2, table3, table4, matching-speed and (where installed) the "
-                                   "lambda search, optimal bounds, calibration search and figures into "
-                                   "--out, then write REPORT.md (every paper number beside ours) and "
-                                   "manifest.json. Full: <= 10 min on 2 cores; --quick: small samples, "
-                                   "<= 1 min.")
+                       description="Run the studies of studies/reproduce.STUDIES (table2, table3, table4, "
+                                   "matching-speed, the lambda search, optimal bounds, calibration search "
+                                   "and the figures' data) into --out, then write REPORT.md (every paper "
+                                   "number beside ours), the figures and manifest.json. Full: about 6-7 min "
+                                   "on 2 cores; --quick: small samples, under 90 s.")
     add_common(p)
     p.add_argument("--quick", action="store_true",
                    help="small samples (128 beats, 16 streams, GA pop 20 x 20 generations)")
