@@ -18,6 +18,15 @@ One step (slot ``i`` of a beat) at decision time ``t`` with the robot at ``P``:
    ``B_i``, dwells. A step with no candidate leaves its slot empty and the clock
    unchanged.
 
+With the front end (``--vision``, :mod:`deltasort_jax.engine.frontend`) the engine's
+items are the location filter's *tracks*: the robot plans and intercepts with their
+positions, a track is a candidate only once it has been handed over
+(:class:`Sensing` ``avail_t``), and a pick grips the true item only where the track
+says it (``grip_ok``) and the item is still on the belt. A failed pick (the item is
+not within the gripper's tolerance) or a phantom one (another track's pick already
+took the item) costs the move to the pick point and the pick dwell and fills no
+slot; slots are filled in order, so slot ``filled`` is the next one.
+
 Times are seconds on the run's clock; positions mm; items move in -x.
 """
 
@@ -45,6 +54,8 @@ from ..model.scene import Params
 from .policies import StepView, get_policy
 
 MODES = ("single", "continuous")
+# SlotEvents.status of a sensed run: what each step did
+EMPTY, PICKED, PICK_FAILED, PHANTOM = 0, 1, 2, 3
 _LANES = 16  # the item axis is padded to a multiple of this
 _FAR_MM = 1e9  # x of the padding items (never entered, never candidates)
 
@@ -63,6 +74,7 @@ class StepCarry(NamedTuple):
             (0: where the beat started, ``i + 1``: slot ``i``).
         step: () int32 index of the slot to fill next.
         filled: () int32 slots filled so far (= items placed).
+        taken: (n_true,) bool, true items already placed (sensed runs only; None else).
     """
 
     t: Any
@@ -72,12 +84,17 @@ class StepCarry(NamedTuple):
     src: Any
     step: Any
     filled: Any
+    taken: Any = None
 
 
 class SlotEvents(NamedTuple):
     """Per-slot outputs of a beat, each (N,) (or (N, 2) for points).
 
-    ``item`` is -1 where the slot stayed empty; then the other fields are NaN.
+    ``item`` is -1 where the slot stayed empty; then the other fields are NaN. In a
+    sensed run a row is a step (an attempt), ``item`` the track it went for, ``status``
+    one of :data:`PICKED`, :data:`PICK_FAILED`, :data:`PHANTOM` (:data:`EMPTY`: no
+    attempt) and ``slot`` the slot it filled (-1 if none); the place fields are NaN
+    unless it was picked. Both are None in a run with perfect sensing.
     """
 
     item: Any
@@ -88,6 +105,8 @@ class SlotEvents(NamedTuple):
     place_xy: Any
     pick_path: Any
     place_path: Any
+    status: Any = None
+    slot: Any = None
 
 
 class BeatResult(NamedTuple):
@@ -102,6 +121,8 @@ class BeatResult(NamedTuple):
         events: :class:`SlotEvents`, per slot.
         lost_t: (N,) when each item was lost (inf if not lost).
         robot_xy: (2,) where the robot ends.
+        taken: (n_true,) bool true items placed by the end of the beat (sensed runs;
+            None else).
     """
 
     beat_time_s: Any
@@ -112,6 +133,27 @@ class BeatResult(NamedTuple):
     events: SlotEvents
     lost_t: Any
     robot_xy: Any
+    taken: Any = None
+
+
+class Sensing(NamedTuple):
+    """What the front end tells the engine about one beat's P items (tracks).
+
+    Fields:
+        avail_t: (P,) when each track is handed to the robot (before that it is not a
+            candidate), s on the run's clock.
+        item_of: (P,) int32 the true item (index into the run's true items) a pick at
+            the track's position would meet.
+        grip_ok: (P,) bool, that item lies within the gripper's tolerance of the track.
+        valid: (P,) bool, a real track (False: padding, never a candidate).
+        slots_xy: (M, 2) the box's slots in fill order (a step fills slot ``filled``).
+    """
+
+    avail_t: Any
+    item_of: Any
+    grip_ok: Any
+    valid: Any
+    slots_xy: Any
 
 
 class BeatTables(NamedTuple):
@@ -185,7 +227,7 @@ def _candidates(t, done, reach, entry_t):
 
 
 def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, policy: str,
-              tables: BeatTables, wait: bool = True):
+              tables: BeatTables, wait: bool = True, sense: Sensing | None = None):
     """Fill one slot. ``slot`` is ``(slot_xy (2,), deadline_row (N,))``. Pure; shared by
     all policies.
 
@@ -204,8 +246,16 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     state (*P), the robot (2, *P); reductions run over axis 0 across contiguous
     plans, which vectorises on the CPU where a ``vmap`` over plans (plan axis
     leading) does not.
+
+    ``sense`` (a :class:`Sensing`, one plan only) makes it a step of a sensed run: the
+    slot to fill is ``sense.slots_xy[carry.filled]`` (``slot`` is ignored), a step
+    attempts a pick only while the box has room, and its outcome is decided by
+    ``grip_ok`` and ``carry.taken`` (module docstring).
     """
     slot_xy, row = slot
+    if sense is not None:
+        n_slots = sense.slots_xy.shape[0]
+        slot_xy = sense.slots_xy[jnp.minimum(carry.filled, n_slots - 1)]
     nb = priority.ndim - 1
     col = functools.partial(_col, nb=nb)
     pol = get_policy(policy)
@@ -254,6 +304,8 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     else:
         j, cmin = first_argmin(jnp.where(cand, cost, inf))
         has = cmin < inf  # candidates have finite costs: one reduction less than cand.any()
+    if sense is not None:
+        return _sensed_outcome(carry, t, j, has & (carry.filled < n_slots), slot_xy, x0, y0, params, sense)
 
     item_now = jnp.stack([x0[j] - params.belt_speed_mm_s * t, y0[j]])
     tau = intercept_time(carry.robot_xy, item_now, params)
@@ -291,6 +343,53 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     return new, events
 
 
+def _sensed_outcome(carry: StepCarry, t, j, attempt, slot_xy, x0, y0, params: Params, sense: Sensing):
+    """The moves and the outcome of one step of a sensed run (one plan): the robot
+    goes for track ``j`` at ``t`` if ``attempt``; it grips the true item only if the
+    track's position is within tolerance and the item is still on the belt."""
+    nan = jnp.array(jnp.nan, dtype=x0.dtype)
+    v = params.belt_speed_mm_s
+    item_now = jnp.stack([x0[j] - v * t, y0[j]])
+    tau = intercept_time(carry.robot_xy, item_now, params)
+    pick_xy = item_now - jnp.stack([v * tau, jnp.zeros_like(tau)])
+    t_pick = t + tau
+    d1 = jnp.sqrt(jnp.sum((pick_xy - carry.robot_xy) ** 2, axis=0))
+    d2 = jnp.sqrt(jnp.sum((slot_xy - pick_xy) ** 2, axis=0))
+    s1 = bow_path_length(d1, params.h_mm, params.corner_radius_mm)
+    s2 = bow_path_length(d2, params.h_mm, params.corner_radius_mm)
+    t_place = t_pick + params.pick_dwell_s + move_duration(d2, params)
+    t_free = t_place + params.place_dwell_s
+    it = jnp.maximum(sense.item_of[j], 0)
+    gone = carry.taken[it]
+    ok = attempt & sense.grip_ok[j] & ~gone
+    status = jnp.where(~attempt, EMPTY, jnp.where(ok, PICKED, jnp.where(gone, PHANTOM, PICK_FAILED)))
+    sel = lambda m, a: jnp.where(m, a, nan)
+    events = SlotEvents(
+        item=jnp.where(attempt, j, -1),
+        t_start=sel(attempt, t),
+        t_pick=sel(attempt, t_pick),
+        pick_xy=jnp.where(attempt, pick_xy, nan),
+        t_place=sel(ok, t_place),
+        place_xy=jnp.where(ok, slot_xy, nan),
+        pick_path=sel(attempt, s1),
+        place_path=sel(ok, s2),
+        status=status.astype(jnp.int32),
+        slot=jnp.where(ok, carry.filled, -1),
+    )
+    n_lanes = x0.shape[0]
+    new = StepCarry(
+        t=jnp.where(ok, t_free, jnp.where(attempt, t_pick + params.pick_dwell_s, carry.t)),
+        robot_xy=jnp.where(ok, slot_xy, jnp.where(attempt, pick_xy, carry.robot_xy)),
+        done=carry.done | ((jnp.arange(n_lanes) == j) & attempt),
+        lost_t=carry.lost_t,
+        src=carry.src,
+        step=carry.step + 1,
+        filled=carry.filled + ok.astype(jnp.int32),
+        taken=carry.taken.at[it].set(gone | ok),
+    )
+    return new, events
+
+
 def initial_carry(n: int, n_pad: int, t0, robot_xy, plan_shape: tuple = ()) -> StepCarry:
     """The carry at a beat's start: ``n`` items padded to ``n_pad`` (the padding starts
     done, so it is never a candidate), for a batch of plans of shape ``plan_shape``
@@ -317,6 +416,8 @@ def simulate_beat(
     priority=None,
     unroll: int = 1,
     wait: bool = True,
+    sense: Sensing | None = None,
+    taken=None,
 ) -> BeatResult:
     """Simulate one beat: a ``lax.scan`` of :func:`beat_step` over its slots.
 
@@ -332,6 +433,10 @@ def simulate_beat(
         unroll: ``lax.scan`` unroll (static).
         wait: allow waiting for items to enter (static; needed unless every item is
             inside the workspace at ``t0``, see :func:`beat_step`).
+        sense: a :class:`Sensing` of the N items (tracks) for a sensed run (one plan):
+            the scan then runs one step per track (N >= attempts), filling the M slots
+            of ``sense.slots_xy`` in order.
+        taken: (n_true,) bool true items already placed (sensed runs).
     Returns:
         :class:`BeatResult` (per-slot events stacked on axis 0: (M, ...)).
     """
@@ -354,11 +459,28 @@ def simulate_beat(
     carry = initial_carry(n, n_pad, t0, robot_xy, plan_shape)
     # tabulate the reachability deadlines only for a plan batch, which shares them
     tables = beat_tables(x0, y0, params, robot_xy, tabulate=len(plan_shape) > 0)
+    xs = params.slots_mm
+    if sense is not None:
+        if plan_shape:
+            raise ValueError("a sensed beat simulates one plan (priority must be (N,))")
+        pad = (0, n_pad - n)
+        sense = Sensing(
+            avail_t=jnp.pad(jnp.asarray(sense.avail_t, dtype), pad, constant_values=jnp.inf),
+            item_of=jnp.pad(jnp.asarray(sense.item_of, jnp.int32), pad),
+            grip_ok=jnp.pad(jnp.asarray(sense.grip_ok, bool), pad),
+            valid=jnp.pad(jnp.asarray(sense.valid, bool), pad),
+            slots_xy=jnp.asarray(sense.slots_xy, dtype),
+        )
+        # a track is a candidate once it is inside the workspace *and* handed over
+        tables = tables._replace(entry_t=jnp.maximum(tables.entry_t, sense.avail_t))
+        carry = carry._replace(done=~sense.valid, taken=jnp.asarray(taken, bool))
+        xs = jnp.zeros((n, 2), dtype)  # one step per track; the slot comes from sense
     step = functools.partial(
-        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, tables=tables, wait=wait
+        beat_step, x0=x0, y0=y0, priority=priority, params=params, policy=policy, tables=tables, wait=wait,
+        sense=sense,
     )
     rows = None if tables.deadline is None else tables.deadline[:-1]
-    carry, ev = jax.lax.scan(step, carry, (params.slots_mm, rows), unroll=unroll)
+    carry, ev = jax.lax.scan(step, carry, (xs, rows), unroll=unroll)
     # a beat ends when its last place dwell ends; items still pending at the end
     # (none in a well-formed beat) are counted as lost at the end of the beat.
     pending = ~carry.done
@@ -369,10 +491,12 @@ def simulate_beat(
         t_begin_s=jnp.broadcast_to(t0, carry.t.shape),
         t_end_s=carry.t,
         strokes_mm=strokes,
-        misses=n - carry.filled,  # every item not placed is lost (or still pending)
+        # every item not placed is lost (or still pending); sensed: the box's empty slots
+        misses=(n if sense is None else sense.slots_xy.shape[0]) - carry.filled,
         events=ev,
         lost_t=lost_t,
         robot_xy=carry.robot_xy,
+        taken=carry.taken,
     )
 
 
@@ -418,6 +542,48 @@ def simulate_run(
     dtype = params.belt_speed_mm_s.dtype
     init = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype))
     _, res = jax.lax.scan(one_beat, init, (layout_xy, priority))
+    return res
+
+
+def simulate_run_sensed(tracks_xy, sense: Sensing, n_true: int, params: Params, policy: str = "greedy",
+                        mode: str = "single", unroll: int = 1) -> BeatResult:
+    """Simulate a run whose items are the front end's tracks (``docs/model.md#the-front-end``).
+
+    Args:
+        tracks_xy: (K, P, 2) track positions at t = 0 (the run's clock), grouped into
+            the beats (boxes) they are offered to; padding rows are not ``valid``.
+        sense: :class:`Sensing` with (K, P) fields (``slots_xy`` (M, 2) shared); in
+            single mode ``item_of`` indexes the beat's own true items, in continuous
+            mode the run's.
+        n_true: true items per beat (single) or in the run (continuous) (static).
+        params, policy, mode, unroll: as :func:`simulate_run`.
+    Returns:
+        :class:`BeatResult` with a leading beat axis K (``taken`` None: the placed
+        items are the ``PICKED`` steps' ``item_of``).
+    """
+    tracks_xy = jnp.asarray(tracks_xy, dtype=params.belt_speed_mm_s.dtype)
+    k, p, _ = tracks_xy.shape
+    priority = jnp.broadcast_to(jnp.arange(p), (k, p))
+    taken0 = jnp.zeros((n_true,), bool)
+    per_beat = Sensing(sense.avail_t, sense.item_of, sense.grip_ok, sense.valid,
+                       jnp.broadcast_to(sense.slots_xy, (k,) + sense.slots_xy.shape))
+    if mode == "single":
+        # tracks may be handed over after t = 0 (latency): the beat may wait
+        return jax.vmap(
+            lambda xy, pr, se: simulate_beat(xy, params, policy, priority=pr, unroll=unroll, wait=True,
+                                             sense=se, taken=taken0)._replace(taken=None)
+        )(tracks_xy, priority, per_beat)
+
+    def one_beat(carry, inputs):
+        t, robot_xy, taken = carry
+        xy, pr, se = inputs
+        res = simulate_beat(xy, params, policy, t0=t, robot_xy=robot_xy, priority=pr, unroll=unroll,
+                            sense=se, taken=taken)
+        return (res.t_end_s, res.robot_xy, res.taken), res._replace(taken=None)
+
+    dtype = params.belt_speed_mm_s.dtype
+    init = (jnp.zeros((), dtype), jnp.asarray(params.start_xy_mm, dtype), taken0)
+    _, res = jax.lax.scan(one_beat, init, (tracks_xy, priority, per_beat))
     return res
 
 

@@ -56,10 +56,21 @@ SCENE_RANGES: dict[str, tuple[float, float, bool]] = {
     "f_offset": (0.0, 1e6, False),
     "max_joint_speed_rad_s": (0.0, 1e7, False),
     "max_joint_accel_rad_s2": (0.0, 1e10, False),
+    # the front end (docs/model.md#the-front-end)
+    "item_diameter_mm": (0.0, 1000.0, True),
+    "camera_trigger_mm": (0.0, MAX_LENGTH_MM, False),
+    "encoder_resolution_mm": (0.0, 1000.0, True),
+    "detect_prob": (0.0, 1.0, True),
+    "detect_sigma_mm": (0.0, 1000.0, True),
+    "frame_latency_s": (0.0, 3600.0, True),
+    "filter_tol_mm": (0.0, 1000.0, True),
+    "grip_tol_mm": (0.0, 1000.0, True),
+    "lookahead_mm": (0.0, MAX_LENGTH_MM, True),
 }
 # coordinates: |value| <= MAX_LENGTH_MM (work_z_mm also < 0: below the base)
 COORDINATE_KEYS = ("x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "belt_y_min_mm", "belt_y_max_mm",
-                   "start_xy_mm", "box_center_xy_mm", "work_z_mm")
+                   "start_xy_mm", "box_center_xy_mm", "work_z_mm", "camera_fov_x_min_mm",
+                   "camera_fov_x_max_mm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +125,28 @@ class Scene:
     work_z_mm: float = -750.0
     max_joint_speed_rad_s: float = 31.4
     max_joint_accel_rad_s2: float = 1500.0
+    # the front end of Fig. 4 (docs/model.md#the-front-end): items are discs of this
+    # diameter; the camera sees x in [camera_fov_x_min_mm, camera_fov_x_max_mm] (the
+    # recognition area CDEF, upstream of x_max, across the whole belt) every
+    # camera_trigger_mm of belt travel counted in encoder pulses of
+    # encoder_resolution_mm; each item wholly in view is detected with detect_prob,
+    # its position with Gaussian noise detect_sigma_mm (x and y); positions reach the
+    # controller frame_latency_s after the exposure; detections within filter_tol_mm
+    # of a track join it; a pick succeeds when the item is within grip_tol_mm of
+    # where the gripper goes. Only `--vision` runs use them (perfect sensing else).
+    item_diameter_mm: float = 20.0
+    camera_fov_x_min_mm: float = 450.0
+    camera_fov_x_max_mm: float = 650.0
+    camera_trigger_mm: float = 40.0
+    encoder_resolution_mm: float = 0.05
+    detect_prob: float = 0.99
+    detect_sigma_mm: float = 0.5
+    frame_latency_s: float = 0.05
+    filter_tol_mm: float = 8.0
+    grip_tol_mm: float = 5.0
+    # how far upstream of x_max a look-ahead planner may see items, mm (0: only the
+    # items of the beat being filled)
+    lookahead_mm: float = 0.0
 
     # ----------------------------------------------------------------------------
     @property
@@ -198,6 +231,7 @@ class Scene:
         if not (self.x_min_mm <= self.start_xy_mm[0] <= self.x_max_mm
                 and self.y_min_mm <= self.start_xy_mm[1] <= self.y_max_mm):
             raise ValueError(f"start_xy_mm must lie inside the workspace, got {list(self.start_xy_mm)}")
+        _check_front_end(self)
         for key in dict(self.slots_override_mm):
             check_order(key)
         for order in ORDERS:
@@ -271,6 +305,28 @@ def _in_ranges(scene: Scene) -> None:
             raise ValueError(f"{name} must lie in [-{MAX_LENGTH_MM:g}, {MAX_LENGTH_MM:g}] mm, got {v}")
     if not scene.work_z_mm < 0:
         raise ValueError(f"work_z_mm must be < 0 (below the robot's base), got {scene.work_z_mm}")
+
+
+def _check_front_end(scene: Scene) -> None:
+    """The camera's field of view: non-empty, upstream of the workspace, wider than an
+    item; the encoder no coarser than the trigger spacing; items that fit the belt."""
+    lo, hi = scene.camera_fov_x_min_mm, scene.camera_fov_x_max_mm
+    if not lo < hi:
+        raise ValueError(f"camera_fov_x_max_mm must be > camera_fov_x_min_mm (an empty field of view), "
+                         f"got [{lo}, {hi}]")
+    if lo < scene.x_max_mm:
+        raise ValueError(f"camera_fov_x_min_mm must be >= x_max_mm = {scene.x_max_mm} (the camera looks "
+                         f"upstream of the workspace; items move in -x), got {lo}")
+    if hi - lo <= scene.item_diameter_mm:
+        raise ValueError(f"camera_fov_x_max_mm - camera_fov_x_min_mm = {hi - lo} mm must be > "
+                         f"item_diameter_mm = {scene.item_diameter_mm} (no item fits wholly in view)")
+    if scene.encoder_resolution_mm > scene.camera_trigger_mm:
+        raise ValueError(f"encoder_resolution_mm must be in [0, camera_trigger_mm = "
+                         f"{scene.camera_trigger_mm}], got {scene.encoder_resolution_mm}")
+    band = scene.belt_y_max_mm - scene.belt_y_min_mm
+    if scene.item_diameter_mm > band:
+        raise ValueError(f"item_diameter_mm must be in [0, belt_y_max_mm - belt_y_min_mm = {band}], "
+                         f"got {scene.item_diameter_mm}")
 
 
 def _distinct_slots(order: str, slots: np.ndarray) -> None:
