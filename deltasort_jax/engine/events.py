@@ -1,4 +1,5 @@
-"""Event logs (``docs/formats.md#event-log``): one row per filled slot and per lost item."""
+"""Event logs (``docs/formats.md#event-log``): one row per filled slot and per lost item
+(and, in a sensed run, per failed or phantom pick)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,16 @@ import numpy as np
 import pandas as pd
 
 from ..files import atomic_write_csv, read_input_csv
+from .frontend import CAUSES
+from .simulate import PHANTOM, PICK_FAILED, PICKED
 
 EVENT_COLUMNS = (
     "beat", "slot", "item", "status", "t_start_s", "t_pick_s", "pick_x_mm", "pick_y_mm",
-    "t_place_s", "place_x_mm", "place_y_mm", "pick_path_mm", "place_path_mm", "policy", "order",
+    "t_place_s", "place_x_mm", "place_y_mm", "pick_path_mm", "place_path_mm", "policy", "order", "cause",
 )
+# the status column: a placed item, a lost one, and (sensed runs) the two wasted moves
+EVENT_STATUSES = ("picked", "missed", "pick_failed", "phantom")
+_STEP_STATUS = {PICKED: "picked", PICK_FAILED: "pick_failed", PHANTOM: "phantom"}
 
 
 def events_frame(result, policy: str, order: str) -> pd.DataFrame:
@@ -62,6 +68,11 @@ def events_frame(result, policy: str, order: str) -> pd.DataFrame:
         "status": "missed",
         "t_pick_s": lost_t[lost],
     })
+    missed["cause"] = "passed"  # with perfect sensing every lost item was passed
+    return _finish(picked, missed, policy, order)
+
+
+def _finish(picked: pd.DataFrame, missed: pd.DataFrame, policy: str, order: str) -> pd.DataFrame:
     missed["_key"] = missed["t_pick_s"]
     frames = [f for f in (picked, missed) if len(f)]
     df = pd.concat(frames, ignore_index=True) if frames else picked
@@ -70,6 +81,73 @@ def events_frame(result, policy: str, order: str) -> pd.DataFrame:
     df["policy"] = policy
     df["order"] = order
     return df.reindex(columns=list(EVENT_COLUMNS)).reset_index(drop=True)
+
+
+def sensed_events_frame(vres, policy: str, order: str, mode: str, items_per_beat: int) -> pd.DataFrame:
+    """The event table of a sensed run (:class:`deltasort_jax.engine.frontend.VisionResult`
+    of one run, numpy or jax arrays).
+
+    One row per pick attempt -- ``picked`` (``slot`` the slot it filled), ``pick_failed``
+    (the item was not within ``grip_tol_mm``) or ``phantom`` (the track's item had been
+    taken already): the place fields of the last two are empty -- and one ``missed`` row
+    per true item never placed, with its ``cause``. ``item`` is the true item's global
+    index ``k * N + j`` of the layout; ``beat`` of an attempt is the box it was made for,
+    of a missed item the box its track was offered to (the layout's beat if it had no
+    track). With perfect sensing the table equals :func:`events_frame`'s (tested).
+    """
+    ev = vres.result.events
+    step = np.asarray(ev.item)
+    status = np.asarray(ev.status)
+    track_item = np.asarray(vres.track_item)
+    k_box, n_steps = step.shape
+    cause = np.asarray(vres.cause)
+    n_per_beat = items_per_beat
+    box_idx = np.repeat(np.arange(k_box), n_steps).reshape(k_box, n_steps)
+    att = step >= 0
+    true_item = np.where(att, np.take_along_axis(track_item, np.maximum(step, 0), axis=1), -1)
+    if mode == "single":
+        true_item = np.where(att, box_idx * n_per_beat + true_item, -1)
+    pick_xy = np.asarray(ev.pick_xy, dtype=np.float64)
+    place_xy = np.asarray(ev.place_xy, dtype=np.float64)
+    slot = np.asarray(ev.slot)
+    picked = pd.DataFrame({
+        "beat": box_idx[att],
+        "slot": pd.array(np.where(slot >= 0, slot, 0)[att], dtype="Int64"),
+        "item": true_item[att],
+        "status": [_STEP_STATUS[int(c)] for c in status[att]],
+        "t_start_s": np.asarray(ev.t_start, np.float64)[att],
+        "t_pick_s": np.asarray(ev.t_pick, np.float64)[att],
+        "pick_x_mm": pick_xy[..., 0][att],
+        "pick_y_mm": pick_xy[..., 1][att],
+        "t_place_s": np.asarray(ev.t_place, np.float64)[att],
+        "place_x_mm": place_xy[..., 0][att],
+        "place_y_mm": place_xy[..., 1][att],
+        "pick_path_mm": np.asarray(ev.pick_path, np.float64)[att],
+        "place_path_mm": np.asarray(ev.place_path, np.float64)[att],
+    })
+    picked.loc[picked["status"] != "picked", "slot"] = pd.NA
+    picked["_key"] = picked["t_start_s"]
+    lost_t = np.asarray(vres.lost_t, np.float64)
+    if mode == "single":
+        kk, jj = np.nonzero(cause >= 0)
+        beat, item, why, when = kk, kk * n_per_beat + jj, cause[kk, jj], lost_t[kk, jj]
+    else:
+        (item,) = np.nonzero(cause >= 0)
+        # the box each item's (last) track was offered to, else the layout's beat
+        box_of = np.full(cause.shape[0], -1)
+        rows, cols = np.nonzero(track_item >= 0)
+        np.maximum.at(box_of, track_item[rows, cols], rows)
+        beat = np.where(box_of[item] >= 0, box_of[item], item // n_per_beat)
+        why, when = cause[item], lost_t[item]
+    missed = pd.DataFrame({
+        "beat": beat,
+        "slot": pd.array([pd.NA] * len(item), dtype="Int64"),
+        "item": item,
+        "status": "missed",
+        "t_pick_s": when,
+        "cause": [CAUSES[int(c)] for c in why],
+    })
+    return _finish(picked, missed, policy, order)
 
 
 def write_events_csv(path: str | Path, df: pd.DataFrame) -> None:

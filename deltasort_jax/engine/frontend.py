@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..model.motion import cross_time
 from ..model.scene import Params
@@ -59,6 +60,8 @@ class VisionResult(NamedTuple):
         cause: (K, n) / (n,) int32 per true item: -1 placed, else an index of :data:`CAUSES`.
         lost_t: same shape, when each lost item was lost, s (inf if placed).
         metrics: dict of the filter's metrics (summed over beats in single mode).
+        errors_mm: (K, T) / (T,) each track's distance to its item's true position, mm
+            (NaN: no track), in the filter's track order.
     """
 
     result: BeatResult
@@ -66,6 +69,7 @@ class VisionResult(NamedTuple):
     cause: Any
     lost_t: Any
     metrics: Any
+    errors_mm: Any
 
 
 def _tracks_to_boxes(tracks, p_box: int, n_boxes: int):
@@ -116,6 +120,24 @@ def _item_outcome(x0, valid, det, tracks, box_item, ev, lost_t_tracks, params: P
     return cause.astype(jnp.int32), lost
 
 
+def _track_errors(x0, y0, tracks):
+    """(T,) distance from each valid track to its item's true position, mm (NaN else)."""
+    safe = jnp.clip(tracks.item_of, 0, x0.shape[0] - 1)
+    err = jnp.hypot(x0.astype(tracks.x0_mm.dtype)[safe] - tracks.x0_mm,
+                    y0.astype(tracks.y0_mm.dtype)[safe] - tracks.y0_mm)
+    return jnp.where(tracks.valid, err, jnp.nan)
+
+
+def _pooled_metrics(per_beat: dict, errors) -> dict:
+    """Single mode: counts summed over the beats, position errors pooled over all
+    their tracks (``errors`` (K, T))."""
+    out = {name: jnp.sum(val) for name, val in per_beat.items() if not name.startswith("position_error")}
+    has = jnp.any(jnp.isfinite(errors))
+    out["position_error_mm_mean"] = jnp.where(has, jnp.nanmean(errors), jnp.nan)
+    out["position_error_mm_p99"] = jnp.where(has, jnp.nanpercentile(errors, 99.0), jnp.nan)
+    return out
+
+
 def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSizes, policy: str = "greedy",
                mode: str = "single", unroll: int = 1) -> VisionResult:
     """One sensed run of a truth layout (pure; jit and vmap it).
@@ -157,8 +179,8 @@ def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSi
             lambda x0, d, t, bi, ev, lt: _item_outcome(x0, jnp.ones((n,), bool), d, t, bi[None], ev, lt[None],
                                                        params)
         )(layout_xy[..., 0], det, tr, item, jax.tree.map(lambda a: a[:, None], res.events), res.lost_t)
-        metrics = {name: (jnp.sum(val) if val.dtype == jnp.int32 else val) for name, val in metrics.items()}
-        return VisionResult(res, item, cause, lost, metrics)
+        errors = jax.vmap(_track_errors)(layout_xy[..., 0], layout_xy[..., 1], tr)
+        return VisionResult(res, item, cause, lost, _pooled_metrics(metrics, errors), errors)
 
     x0 = layout_xy[..., 0].reshape(-1)
     y0 = layout_xy[..., 1].reshape(-1)
@@ -167,7 +189,7 @@ def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSi
     res = simulate_run_sensed(xy, Sensing(avail, item, grip, valid, slots), k * n, params, policy, "continuous",
                               unroll)
     cause, lost = _item_outcome(x0, jnp.ones((k * n,), bool), det, tr, item, res.events, res.lost_t, params)
-    return VisionResult(res, item, cause, lost, metrics)
+    return VisionResult(res, item, cause, lost, metrics, _track_errors(x0, y0, tr))
 
 
 @functools.partial(jax.jit, static_argnames=("sizes", "policy", "mode", "unroll"))
@@ -176,10 +198,40 @@ def vision_run_jit(key, layout_xy, params, vp, *, sizes, policy="greedy", mode="
     return vision_run(key, layout_xy, params, vp, sizes, policy, mode, unroll)
 
 
-def check_perfect_sensing(scene) -> bool:
+def is_perfect_sensing(scene) -> bool:
     """Whether a scene's front end is perfect: every item detected in every frame it is
     in view, without noise, and seen at least once (trigger spacing within the view)."""
     return (scene.detect_prob == 1.0 and scene.detect_sigma_mm == 0.0
             and effective_trigger_mm(scene.camera_trigger_mm, scene.encoder_resolution_mm)
             <= view_length_mm(scene))
 
+
+
+def check_vision(scene, spec, speeds) -> list[str]:
+    """Validate a sensed run's setting before any tracing; returns warnings to print.
+
+    Errors (``ValueError`` naming the field): a belt speed that is not positive (the
+    camera is triggered by belt travel); a ``filter_tol_mm`` at or above the centre
+    distance the stream guarantees (non-overlapping streams: ``item_diameter_mm``),
+    where neighbouring items would be merged by construction. Warning: a trigger
+    spacing longer than the view (``camera_fov`` length minus ``item_diameter_mm``),
+    where items can pass unseen (they are counted as ``undetected``).
+    """
+    s = np.asarray(speeds, dtype=np.float64)
+    if np.any(~(s > 0)):
+        raise ValueError(f"--speed must be > 0 mm/s with --vision (the camera is triggered by belt travel), "
+                         f"got {s[~(s > 0)].ravel()[0]}")
+    if spec.non_overlapping and scene.filter_tol_mm >= scene.item_diameter_mm:
+        raise ValueError(
+            f"filter_tol_mm must be < item_diameter_mm = {scene.item_diameter_mm} (the centre distance a "
+            f"non-overlapping stream guarantees), got {scene.filter_tol_mm}: touching items would be merged "
+            f"into one track by construction")
+    warnings = []
+    spacing = effective_trigger_mm(scene.camera_trigger_mm, scene.encoder_resolution_mm)
+    view = view_length_mm(scene)
+    if spacing > view:
+        warnings.append(
+            f"camera_trigger_mm = {scene.camera_trigger_mm} (effective {spacing:g} mm) is longer than the view, "
+            f"camera_fov_x_max_mm - camera_fov_x_min_mm - item_diameter_mm = {view:g} mm: items can pass the "
+            f"camera unseen (counted as undetected)")
+    return warnings

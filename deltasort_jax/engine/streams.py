@@ -176,7 +176,7 @@ def check_stream(spec: StreamSpec, scene: Scene, mode: str, speed: float | None 
     return spec
 
 
-def draw_stream(key, scene: Scene, n_beats: int, spec: StreamSpec = StreamSpec(), stream: bool = False,
+def draw_stream(key, scene: Scene, n_beats: int, spec: StreamSpec | None = None, stream: bool = False,
                 dtype=None, speed=None):
     """Draw one layout of ``n_beats`` beats of ``items_per_beat`` items.
 
@@ -184,7 +184,7 @@ def draw_stream(key, scene: Scene, n_beats: int, spec: StreamSpec = StreamSpec()
         key: a ``jax.random`` key.
         scene: the scene (item band, workspace, density, item diameter).
         n_beats: K (static).
-        spec: the :class:`StreamSpec` (static).
+        spec: the :class:`StreamSpec` (static; default ``paper``).
         stream: False -- independent single beats; True -- one continuous stream.
         dtype: float dtype (default float64 under x64, else float32).
         speed: belt speed for ``poisson`` (mm/s, a Python number: it sets the gaps;
@@ -195,9 +195,10 @@ def draw_stream(key, scene: Scene, n_beats: int, spec: StreamSpec = StreamSpec()
     return draw_stream_stats(key, scene, n_beats, spec, stream, dtype, speed)[0]
 
 
-def draw_stream_stats(key, scene: Scene, n_beats: int, spec: StreamSpec = StreamSpec(), stream: bool = False,
+def draw_stream_stats(key, scene: Scene, n_beats: int, spec: StreamSpec | None = None, stream: bool = False,
                       dtype=None, speed=None):
     """:func:`draw_stream` and its :class:`StreamStats`."""
+    spec = StreamSpec() if spec is None else spec
     if dtype is None:
         dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     n = scene.items_per_beat
