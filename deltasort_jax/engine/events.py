@@ -113,7 +113,7 @@ def sensed_events_frame(vres, policy: str, order: str, mode: str, items_per_beat
     picked = pd.DataFrame({
         "beat": box_idx[att],
         "slot": pd.array(np.where(slot >= 0, slot, 0)[att], dtype="Int64"),
-        "item": true_item[att],
+        "item": true_item[att].astype(np.int64),
         "status": [_STEP_STATUS[int(c)] for c in status[att]],
         "t_start_s": np.asarray(ev.t_start, np.float64)[att],
         "t_pick_s": np.asarray(ev.t_pick, np.float64)[att],
@@ -142,7 +142,7 @@ def sensed_events_frame(vres, policy: str, order: str, mode: str, items_per_beat
     missed = pd.DataFrame({
         "beat": beat,
         "slot": pd.array([pd.NA] * len(item), dtype="Int64"),
-        "item": item,
+        "item": np.asarray(item, np.int64),
         "status": "missed",
         "t_pick_s": when,
         "cause": [CAUSES[int(c)] for c in why],

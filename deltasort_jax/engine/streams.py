@@ -311,51 +311,54 @@ def _redraw(spec: StreamSpec, scene: Scene, x_lo, extent, y_lo, y_hi, regions):
     return redraw
 
 
-def overlaps_of(x, y, d: float, window: int = _WINDOW):
-    """For each item, does it overlap (centre distance < d) an item of lower index?
-    And is the test complete (no item with more than ``window`` neighbours within d in
-    x)? Items are compared with their ``window`` neighbours on each side in x order.
+def overlaps_of(x, y, d: float, settled=None, window: int = _WINDOW):
+    """Which items must be redrawn: those not ``settled`` that overlap (centre distance
+    < d) a settled item or an unsettled item of lower index; and is the test complete
+    (no item with more than ``window`` neighbours within d in x)? Items are compared
+    with their ``window`` neighbours on each side in x order.
 
     Args:
         x, y: (n,) positions, mm.
         d: minimum centre distance, mm.
+        settled: (n,) bool items already placed for good (default none).
     Returns:
-        (n,) bool overlapping-a-lower-index-item, (n,) bool overlapping any, () bool crowded.
+        (n,) bool must-redraw, () int32 overlapping pairs (each counted from both
+        sides), () bool crowded.
     """
     n = x.shape[0]
+    settled = jnp.zeros((n,), bool) if settled is None else settled
     w = min(window, n - 1)
+    if w <= 0:
+        return jnp.zeros((n,), bool), jnp.zeros((), jnp.int32), jnp.zeros((), bool)
     order = jnp.argsort(x)
-    xs, ys, idx = x[order], y[order], order
+    xs, ys, idx, st = x[order], y[order], order, settled[order]
     offs = jnp.arange(1, w + 1)
-    lower_hit = jnp.zeros((n,), bool)
-    any_hit = jnp.zeros((n,), bool)
-    if w > 0:
-        pos = jnp.arange(n)[:, None]
-        nb = jnp.concatenate([pos - offs[None, :], pos + offs[None, :]], axis=1)  # (n, 2w)
-        ok = (nb >= 0) & (nb < n)
-        nbc = jnp.clip(nb, 0, n - 1)
-        dist2 = (xs[nbc] - xs[:, None]) ** 2 + (ys[nbc] - ys[:, None]) ** 2
-        hit = ok & (dist2 < d * d)
-        lower = hit & (idx[nbc] < idx[:, None])
-        lower_hit = lower_hit.at[idx].set(jnp.any(lower, axis=1))
-        any_hit = any_hit.at[idx].set(jnp.any(hit, axis=1))
-        # crowded: the w-th neighbour on either side still within d in x
-        far_lo = jnp.where(jnp.arange(n) - w >= 0, xs[jnp.clip(jnp.arange(n) - w, 0, n - 1)], -jnp.inf)
-        far_hi = jnp.where(jnp.arange(n) + w < n, xs[jnp.clip(jnp.arange(n) + w, 0, n - 1)], jnp.inf)
-        crowded = jnp.any((xs - far_lo < d) | (far_hi - xs < d))
-    else:
-        crowded = jnp.zeros((), bool)
-    return lower_hit, any_hit, crowded
+    pos = jnp.arange(n)[:, None]
+    nb = jnp.concatenate([pos - offs[None, :], pos + offs[None, :]], axis=1)  # (n, 2w)
+    ok = (nb >= 0) & (nb < n)
+    nbc = jnp.clip(nb, 0, n - 1)
+    dist2 = (xs[nbc] - xs[:, None]) ** 2 + (ys[nbc] - ys[:, None]) ** 2
+    hit = ok & (dist2 < d * d)
+    conflict = hit & (st[nbc] | (idx[nbc] < idx[:, None])) & ~st[:, None]
+    redraw = jnp.zeros((n,), bool).at[idx].set(jnp.any(conflict, axis=1))
+    # crowded: the w-th neighbour on either side still within d in x
+    far_lo = jnp.where(jnp.arange(n) - w >= 0, xs[jnp.clip(jnp.arange(n) - w, 0, n - 1)], -jnp.inf)
+    far_hi = jnp.where(jnp.arange(n) + w < n, xs[jnp.clip(jnp.arange(n) + w, 0, n - 1)], jnp.inf)
+    crowded = jnp.any((xs - far_lo < d) | (far_hi - xs < d))
+    return redraw, jnp.sum(hit).astype(jnp.int32), crowded
 
 
 def separate(key, x, y, d: float, redraw, max_rounds: int = MAX_SEPARATION_ROUNDS):
     """Redraw overlapping items until no two are closer than ``d`` (vectorised rejection).
 
-    Round r: every item that overlaps an item of lower index is redrawn with
-    ``redraw(fold_in(key, r), x, y)`` (the others keep their positions), so an item,
-    once it overlaps nothing of lower index, can only be disturbed by items of higher
-    index, which are the ones that move: the lowest-index overlapping item settles
-    in every round and the loop ends. ``lax.while_loop``; no Python loop over items.
+    Round r: every item that is not settled and overlaps a settled item or an unsettled
+    item of lower index is redrawn with ``redraw(fold_in(key, r), x, y)``; every other
+    item is settled for good (it overlaps nothing settled, and the items it might
+    overlap are the ones redrawn). So settled items never move, the lowest-index
+    unsettled item settles unless it hits a settled one, and each redrawn item settles
+    with the first round's acceptance probability or better: the rounds end after a
+    few times ``log(n) / -log(1 - acceptance)``. ``lax.while_loop``; no Python loop
+    over items.
 
     Returns:
         x, y (n,) and :class:`StreamStats`.
@@ -367,20 +370,22 @@ def separate(key, x, y, d: float, redraw, max_rounds: int = MAX_SEPARATION_ROUND
     acceptance = 1.0 - jnp.mean(bad0.astype(jnp.float32))
 
     def cond(state):
-        _, _, bad, r, _ = state
+        _, _, bad, _, r, _ = state
         return jnp.any(bad) & (r < max_rounds)
 
     def body(state):
-        x, y, bad, r, crowded = state
+        x, y, bad, settled, r, crowded = state
+        settled = settled | ~bad
         nx, ny = redraw(jax.random.fold_in(key, r), x, y)
         x = jnp.where(bad, nx, x)
         y = jnp.where(bad, ny, y)
-        bad, _, c = overlaps_of(x, y, d)
-        return x, y, bad, r + 1, crowded | c
+        bad, _, c = overlaps_of(x, y, d, settled)
+        return x, y, bad, settled, r + 1, crowded | c
 
-    x, y, bad, rounds, crowded = jax.lax.while_loop(cond, body, (x, y, bad0, jnp.zeros((), jnp.int32), crowded0))
-    return x, y, StreamStats(acceptance=acceptance, rounds=rounds, overlaps=jnp.sum(bad).astype(jnp.int32),
-                             crowded=crowded)
+    init = (x, y, bad0, jnp.zeros(x.shape, bool), jnp.zeros((), jnp.int32), crowded0)
+    x, y, bad, _, rounds, crowded = jax.lax.while_loop(cond, body, init)
+    _, pairs, _ = overlaps_of(x, y, d)
+    return x, y, StreamStats(acceptance=acceptance, rounds=rounds, overlaps=pairs // 2, crowded=crowded)
 
 
 def stream_layouts(key, scene: Scene, n_layouts: int, n_beats: int, spec: StreamSpec, stream: bool,

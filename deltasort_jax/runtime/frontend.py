@@ -25,9 +25,17 @@ import numpy as np
 from ..engine.frontend import CAUSES, vision_run
 from ..engine.simulate import PHANTOM, PICK_FAILED, PICKED
 from ..engine.streams import StreamSpec, check_drawn, draw_stream_stats
-from ..engine.vision import VisionParams, VisionSizes, vision_params, vision_sizes
+from ..engine.vision import (
+    VisionParams,
+    VisionSizes,
+    camera_frames,
+    filter_metrics,
+    location_filter,
+    vision_params,
+    vision_sizes,
+)
 from ..model.scene import ORDERS, check_belt_speed, make_params
-from .sweeps import Design, policy_source_hash, run_kernel, run_sweep, simulate_design
+from .sweeps import Design, beats_for_seeds, policy_source_hash, run_kernel, run_sweep, simulate_design
 
 PAPER_STREAM = StreamSpec()
 CAMERA_STREAM = 0x5EE  # fold_in salt of the camera's key
@@ -38,19 +46,32 @@ VISION_FIELDS = ("items", "frames", "detections", "tracks", "duplicate_tracks", 
 def stream_layouts_for_seeds(seeds, scene, n_beats: int, spec: StreamSpec, stream: bool,
                              dtype=np.float32, speeds=None) -> np.ndarray:
     """Layouts (B, K, N, 2), ``out[i]`` the stream of ``PRNGKey(seeds[i])`` (at belt
-    speed ``speeds[i]`` for ``poisson``), drawn eagerly like
+    speed ``speeds[i]`` for ``poisson``). The ``paper`` stream is drawn eagerly like
     :func:`deltasort_jax.runtime.sweeps.beats_for_seeds` (bit-identical to what
-    ``simulate --stream`` draws for that seed). Raises if a non-overlapping draw failed."""
+    ``simulate`` draws for that seed); the other kinds by one jitted program per
+    (scene, sizes, kind) that ``simulate --stream`` shares. Raises if a
+    non-overlapping draw failed."""
     seeds = np.asarray(seeds)
-    keys = jax.vmap(jax.random.PRNGKey)(seeds.astype(np.uint32))
-    if spec.kind == "poisson":
-        v = np.broadcast_to(np.asarray(speeds, np.float64), seeds.shape)
-        # the gaps scale with the speed: one draw per row
-        out, stats = jax.vmap(lambda k, s: draw_stream_stats(k, scene, n_beats, spec, stream, dtype, s))(keys, v)
-    else:
-        out, stats = jax.vmap(lambda k: draw_stream_stats(k, scene, n_beats, spec, stream, dtype))(keys)
+    if spec == PAPER_STREAM:
+        return beats_for_seeds(seeds, scene, n_beats, stream, dtype)
+    v = np.broadcast_to(np.asarray(scene.belt_speed_mm_s if speeds is None else speeds, np.float64), seeds.shape)
+    if spec.kind != "poisson":
+        v = np.full(seeds.shape, float(scene.belt_speed_mm_s))  # only poisson gaps depend on the speed
+    # rows of a sweep repeat their streams (one per noise level, ...): draw each once
+    pairs, inverse = np.unique(np.stack([seeds.astype(np.float64), v], axis=1), axis=0, return_inverse=True)
+    m = len(pairs)
+    width = 1 << (m - 1).bit_length()  # a power of two: few batch widths, few programs
+    pairs = np.concatenate([pairs, np.repeat(pairs[-1:], width - m, axis=0)])
+    keys = jax.vmap(jax.random.PRNGKey)(pairs[:, 0].astype(np.uint32))
+    out, stats = _stream_drawer(scene, n_beats, spec, stream, np.dtype(dtype).name)(keys, pairs[:, 1].astype(np.float32))
     check_drawn(stats, spec)
-    return np.asarray(out)
+    return np.asarray(out)[inverse.ravel()]
+
+
+@functools.cache
+def _stream_drawer(scene, n_beats: int, spec: StreamSpec, stream: bool, dtype: str):
+    """The jitted batch draw ``(keys (B, 2), speeds (B,)) -> (layouts, stats)``."""
+    return jax.jit(jax.vmap(lambda k, s: draw_stream_stats(k, scene, n_beats, spec, stream, dtype, s)))
 
 
 def camera_keys(seeds) -> np.ndarray:
@@ -165,3 +186,52 @@ def simulate_design_streams(name: str, scene, policy: str, mode: str, n_beats: i
     return run_sweep(name, fn, make_batch, (params,), n, chunk_size=chunk_size, devices=devices, config=config,
                      key_arrays=keys, cache_dir=cache_dir, progress=progress,
                      unit="beat" if mode == "single" else "run", timings=timings)
+
+
+@functools.cache
+def filter_kernel(sizes: VisionSizes) -> Callable:
+    """Per-example function of a filter-only sweep (no robot): ``fn(layout (K, N, 2),
+    camera_key, speed, vp) -> dict`` of one stream's
+    :func:`deltasort_jax.engine.vision.filter_metrics` (the stream is the layout's K N
+    items, imaged as one continuous stream) and its ``track_errors_mm`` (T,)."""
+    def fn(layout, camera_key, speed, vp):
+        x0 = layout[..., 0].reshape(-1)
+        y0 = layout[..., 1].reshape(-1)
+        valid = jnp.ones(x0.shape, bool)
+        det = camera_frames(camera_key, x0, y0, valid, speed, vp, sizes)
+        tr = location_filter(det, vp, sizes)
+        out = dict(filter_metrics(x0, y0, valid, det, tr))
+        safe = jnp.clip(tr.item_of, 0, x0.shape[0] - 1)
+        err = jnp.hypot(x0[safe] - tr.x0_mm, y0[safe] - tr.y0_mm)
+        out["track_errors_mm"] = jnp.where(tr.valid, err, jnp.nan).astype(jnp.float32)
+        return out
+
+    fn.__name__ = "filter_kernel"
+    return fn
+
+
+def filter_design(name: str, scene, n_beats: int, design: Design, *, spec: StreamSpec = PAPER_STREAM,
+                  vp_rows: VisionParams, sizes: VisionSizes, chunk_size: int, dtype=np.float32, cache_dir=None,
+                  progress: bool = False, devices: int | None = None) -> dict[str, np.ndarray]:
+    """The camera and the filter alone on the streams of ``design`` (seeds, speeds),
+    each row with its own :class:`VisionParams` (``vp_rows``); resumable and sharded.
+
+    Returns:
+        The fields of :func:`filter_kernel`, each with a leading axis ``len(design)``.
+    """
+    check_belt_speed(design.speeds, scene)
+    if np.any(design.speeds <= 0):
+        raise ValueError("belt speeds must be > 0 for the camera (it is triggered by belt travel)")
+    fn = filter_kernel(sizes)
+
+    def make_batch(idx):
+        layouts = stream_layouts_for_seeds(design.seeds[idx], scene, n_beats, spec, True, dtype, design.speeds[idx])
+        return (layouts, camera_keys(design.seeds[idx]), design.speeds[idx].astype(dtype),
+                jax.tree.map(lambda a: a[idx], vp_rows))
+
+    config = {"scene": scene.to_dict(), "n_beats": n_beats, "dtype": np.dtype(dtype).name,
+              "stream": dataclasses.asdict(spec), "sizes": sizes._asdict()}
+    keys = design.key_arrays()
+    keys.update({f"vp_{k}": np.asarray(v) for k, v in vp_rows._asdict().items()})
+    return run_sweep(name, fn, make_batch, (), len(design), chunk_size=chunk_size, devices=devices, config=config,
+                     key_arrays=keys, cache_dir=cache_dir, progress=progress, unit="stream")
