@@ -33,6 +33,14 @@ import pandas as pd
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+# which process writes: in a run of several processes (deltasort_jax.runtime.distributed)
+# only process 0 does; the others compute the same results and skip every write
+_WRITER: list[Callable[[], bool]] = [lambda: True]
+
+
+def set_writer(is_writer: Callable[[], bool]) -> None:
+    """Make :func:`atomic_write` and its wrappers write only where ``is_writer()``."""
+    _WRITER[0] = is_writer
 
 
 # ---------------------------------------------------------------------------------
@@ -45,7 +53,10 @@ def atomic_write(path: str | Path, write: Callable[[Any], None], mode: str = "wb
         path: the file to write; its parent folders are created.
         write: ``write(fh)`` writes the whole content to the open temporary file.
         mode: ``"wb"`` (bytes) or ``"w"`` (text).
+    Nothing is written on a process that is not the writer (:func:`set_writer`).
     """
+    if not _WRITER[0]():
+        return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

@@ -6,10 +6,14 @@ Subcommands come from the modules in :data:`COMMAND_MODULES`, each with a
 it is printed as ``deltasort: error: ...`` and the exit code is 2. Ctrl-C prints
 :data:`INTERRUPTED` and exits 130 (no file is left half-written: they are all atomic).
 
-Order of start-up: the global options ``--devices`` and ``--plugin`` are read first,
-the JAX device count is set (before anything starts JAX's backend), the plugins are
-imported (their policies become choices of the subcommands), and only then is the
-full parser built and the command run.
+Order of start-up: the global options ``--devices``, ``--plugin`` and the
+multi-process ones (``--coordinator``, ``--num-processes``, ``--process-id``,
+``--distributed``, or their ``DELTASORT_*`` variables) are read and checked first, the
+JAX device count is set and ``jax.distributed`` started (before anything starts JAX's
+backend; :mod:`deltasort_jax.runtime.distributed`), the plugins are imported (their
+policies become choices of the subcommands), and only then is the full parser built
+and the command run. A run that loses one of its processes prints one
+``deltasort: error: ...`` line and exits with 1 (:data:`~deltasort_jax.runtime.distributed.EXIT_LOST`).
 """
 
 from __future__ import annotations
@@ -17,12 +21,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import traceback
 
+from ..runtime import distributed
 from ..runtime.parallel import set_host_devices
-from . import analysis, core, experiments, kinematics
+from . import analysis, core, experiments, frontend, kinematics
 from .plugins import load_plugin
 
-COMMAND_MODULES = (core, kinematics, experiments, analysis)
+COMMAND_MODULES = (core, frontend, kinematics, experiments, analysis)
 # the one line of an interrupted command (exit code 130)
 INTERRUPTED = "deltasort: interrupted; finished chunks are kept"
 
@@ -37,6 +43,15 @@ def _default_devices() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def _quiet() -> None:
+    """A process other than 0 of a multi-process run prints nothing on stdout (process 0
+    prints the results, as it alone writes the files); errors still go to stderr."""
+    sys.stdout.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+
+
 def add_global_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--devices", type=int, default=None,
@@ -47,6 +62,25 @@ def add_global_args(parser: argparse.ArgumentParser) -> None:
         "--plugin", action="append", default=[], metavar="FILE.py",
         help="import FILE.py first (it may register policies with deltasort_jax.register_policy); "
              "repeatable",
+    )
+    cluster = parser.add_argument_group(
+        "several processes (jax.distributed; every process gets the same command and --out)")
+    cluster.add_argument(
+        "--coordinator", default=None, metavar="HOST:PORT",
+        help=f"address of process 0, which serves the run's coordination (or ${distributed.ENV_COORDINATOR})",
+    )
+    cluster.add_argument(
+        "--num-processes", default=None, metavar="N",
+        help=f"number of processes of the run, >= 1 (or ${distributed.ENV_NUM_PROCESSES})",
+    )
+    cluster.add_argument(
+        "--process-id", default=None, metavar="I",
+        help=f"this process, in [0, N) (or ${distributed.ENV_PROCESS_ID})",
+    )
+    cluster.add_argument(
+        "--distributed", default=None, metavar="auto",
+        help="'auto': jax.distributed.initialize() reads the cluster's environment (SLURM, Open MPI, ...) "
+             f"(or ${distributed.ENV_DISTRIBUTED}=auto)",
     )
 
 
@@ -71,26 +105,47 @@ def main(argv: list[str] | None = None) -> int:
         devices = known.devices if known.devices is not None else _default_devices()
         if devices < 1:
             raise ValueError(f"--devices must be >= 1, got {devices}")
+        # every multi-process option is checked before JAX starts anything
+        spec = distributed.cluster_spec(known.coordinator, known.num_processes, known.process_id,
+                                        known.distributed)
         set_host_devices(devices)
+        if distributed.initialize(spec) and not distributed.is_writer():
+            _quiet()
         for path in known.plugin:
             load_plugin(path)
     except ValueError as exc:
         print(f"deltasort: error: {exc}", file=sys.stderr)
+        distributed.finish(ok=False)
+        if distributed.is_multiprocess():
+            distributed.exit_now(2)
         return 2
     parser = build_parser()
     args = parser.parse_args(argv)
+    failed, code = True, 1  # the others of a multi-process run stop too when this process fails
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        failed = False
     except ValueError as exc:
         print(f"deltasort: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
+    except distributed.PeerLostError as exc:  # a process of the run died: stop now, in bounded time
+        distributed.abort(str(exc))
     except KeyboardInterrupt:  # Ctrl-C: every file is written atomically, sweep chunks as they finish
         print(INTERRUPTED, file=sys.stderr)
-        return 130
+        code = 130
     except BrokenPipeError:  # `deltasort scene | head`: the reader left; say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail too
-        return 141
+        code = 141
+    except Exception:
+        if not distributed.is_multiprocess():
+            raise
+        traceback.print_exc()  # a bug: shown, then the run stops like any failure
+    finally:
+        distributed.finish(ok=not failed)  # tell the other processes (no-op alone)
+    if failed and distributed.is_multiprocess():
+        distributed.exit_now(code)  # not JAX's shutdown barrier: it would wait for the others, then abort
+    return code
 
 
 if __name__ == "__main__":

@@ -13,8 +13,15 @@ example along the leading axis of ``batched``:
   different sizes share them. Padding never changes a value (each example is
   computed on its own) and the padded outputs are dropped;
 * the chunk's batch axis is sharded over a 1-D :class:`jax.sharding.Mesh` named
-  ``"batch"`` of all requested devices (CPU host devices on this machine, GPUs or a
-  multi-host ``jax.distributed`` cluster elsewhere); ``shared`` is replicated;
+  ``"batch"`` of all requested devices of this process (CPU host devices on this
+  machine, GPUs elsewhere); ``shared`` is replicated;
+* in a run of several processes (:mod:`deltasort_jax.runtime.distributed`) every
+  chunk is split over all processes' devices: the width is a multiple of the total
+  device count, process ``p`` computes the ``p``-th of ``P`` equal slices on its own
+  mesh, and the slices are gathered to every process
+  (:func:`deltasort_jax.runtime.distributed.allgather`), so each process returns the
+  whole result. The values are those of one process (each example is computed on
+  its own; tested bit for bit);
 * a Python loop over chunks bounds memory whatever the batch size; an optional
   callback sees each finished chunk (resumable writers) and an optional progress
   function the number of examples each chunk finished (progress bars).
@@ -31,8 +38,9 @@ from typing import Any
 
 import jax
 import numpy as np
-from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import distributed
 
 _COMPILED: dict[Any, tuple[Callable, Mesh]] = {}
 # XLA:CPU option of the fast-compile mode: LLVM's expensive passes are skipped. The
@@ -55,8 +63,9 @@ def set_host_devices(n: int | None) -> None:
 
 
 def get_devices(devices: int | None = None) -> list:
-    """The first ``devices`` JAX devices (all of them by default)."""
-    all_devices = jax.devices()
+    """The first ``devices`` JAX devices of this process (all of them by default; in a
+    single-process run, all devices JAX sees)."""
+    all_devices = jax.local_devices()
     if devices is None:
         return all_devices
     if not 1 <= devices <= len(all_devices):
@@ -86,14 +95,6 @@ def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize: bool)
                          compiler_options=compiler_options(fast_compile))
         _COMPILED[key] = (jitted, mesh)
     return _COMPILED[key]
-
-
-def _to_host(y) -> np.ndarray:
-    """A sharded output as one NumPy array on this host; on a multi-process mesh
-    (``jax.distributed``) the shards of the other hosts are gathered first."""
-    if jax.process_count() > 1 and not getattr(y, "is_fully_addressable", True):
-        return np.asarray(multihost_utils.process_allgather(y, tiled=True))
-    return np.asarray(y)
 
 
 def batch_size_of(batched) -> int:
@@ -168,7 +169,8 @@ def batch_apply(
         shared: tuple of pytrees passed unbatched to every example (replicated).
         chunk_size: at most this many examples per chunk (memory bound); the width
             is a rung of :func:`chunk_ladder` (:func:`chunk_plan`).
-        devices: number of devices to shard over (default: all).
+        devices: number of devices of this process to shard over (default: all);
+            in a multi-process run each process uses as many of its own.
         on_chunk: called as ``on_chunk(lo, hi, outputs_of_chunk)`` after each chunk.
         start: skip the examples before this index (resuming); their outputs are not
             returned.
@@ -192,14 +194,20 @@ def batch_apply(
     """
     total = batch_size_of(batched)
     n_dev = len(get_devices(devices))
-    chunk = chunk_plan(max(total - start, 1), chunk_size, n_dev, min_chunk)
+    n_proc, me = distributed.process_count(), distributed.process_index()
+    chunk = chunk_plan(max(total - start, 1), chunk_size, n_dev * n_proc, min_chunk)
+    width = chunk // n_proc  # this process's slice of every chunk (a multiple of n_dev)
     jitted, _ = _compiled(fn, n_dev, fast_compile, vectorize)
     outs = []
     for lo in range(start, total, chunk):
         hi = min(lo + chunk, total)
         idx = np.arange(lo, lo + chunk).clip(max=total - 1)  # pad by repeating the last example
+        idx = idx[me * width:(me + 1) * width]
         part = jax.tree_util.tree_map(lambda x, idx=idx: np.asarray(x)[idx], batched)
-        res = jax.tree_util.tree_map(lambda y, n=hi - lo: _to_host(y)[:n], jitted(part, shared))
+        res = jax.tree_util.tree_map(np.asarray, jitted(part, shared))
+        if n_proc > 1:
+            res = distributed.allgather(res, f"a chunk of {getattr(fn, '__name__', 'a batch')}")
+        res = jax.tree_util.tree_map(lambda y, n=hi - lo: y[:n], res)
         if on_chunk is not None:
             on_chunk(lo, hi, res)
         else:

@@ -27,13 +27,13 @@ Layouts: example ``i`` with seed ``s_i`` uses ``random_beats(PRNGKey(s_i), scene
 stream)`` -- the layout ``deltasort simulate --seed s_i --beats K`` draws -- so any
 row of any table can be replayed with the ``simulate`` command.
 
-Cluster use: with ``DELTASORT_DISTRIBUTED=1`` the experiment commands call
-``jax.distributed.initialize()`` first (coordinator, process count and id from the
-usual ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``
-environment or the cluster's auto-detection), and only process 0 writes files. On a
-multi-host mesh ``parallel.batch_apply`` would also have to gather each chunk's
-outputs to every host (``multihost_utils.process_allgather``) before ``np.asarray``;
-a single host with many devices (CPU cores, GPUs) needs nothing more.
+Several processes (:mod:`deltasort_jax.runtime.distributed`; ``deltasort --coordinator
+HOST:PORT --num-processes N --process-id I ...``): every process runs the same sweep;
+each chunk is split over all processes' devices by ``batch_apply`` and gathered to
+all of them. Which chunks are finished is agreed first (a chunk is loaded only if
+every process can read it, else it is recomputed), only process 0 writes chunk files
+and outputs, and the cache key does not depend on the process or device count: a run
+with another number of processes resumes from the same chunks.
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ import hashlib
 import importlib
 import inspect
 import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -65,6 +64,7 @@ from ..model import motion as _motion
 from ..model import scene as _scene
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, check_belt_speed, make_params
+from . import distributed
 from .parallel import batch_apply, chunk_plan, get_devices
 
 # Modules whose source defines the numbers a sweep produces (part of the cache key).
@@ -76,28 +76,20 @@ CACHE_FORMAT = 1
 # distributed switch, file writing
 # ---------------------------------------------------------------------------------
 def maybe_init_distributed() -> bool:
-    """Call ``jax.distributed.initialize()`` if ``DELTASORT_DISTRIBUTED=1``.
+    """Join a multi-process run described by the ``DELTASORT_*`` environment variables
+    (:func:`deltasort_jax.runtime.distributed.cluster_spec`), unless already done (the
+    CLI does it from its global options first).
 
-    Must run before any JAX computation. Returns True if it initialised.
+    Must run before any JAX computation. Returns True in a run of several processes.
     """
-    if os.environ.get("DELTASORT_DISTRIBUTED", "0") not in ("1", "true", "yes"):
-        return False
-    try:
-        jax.distributed.initialize()
-    except (ValueError, RuntimeError) as exc:
-        raise ValueError(
-            f"DELTASORT_DISTRIBUTED=1 but jax.distributed.initialize() failed: {exc} (set "
-            "JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, or run under a cluster "
-            "manager JAX detects, e.g. SLURM)") from exc
-    return True
+    if distributed.is_initialized():
+        return distributed.is_multiprocess()
+    return distributed.initialize(distributed.cluster_spec())
 
 
 def is_writer() -> bool:
-    """True on the process that writes files (process 0; always True on one host)."""
-    try:
-        return jax.process_index() == 0
-    except Exception:  # backend not usable: a single process
-        return True
+    """True on the process that writes files (process 0; always True alone)."""
+    return distributed.is_writer()
 
 
 # ---------------------------------------------------------------------------------
@@ -141,6 +133,19 @@ def cache_key(name: str, config: dict, arrays: dict[str, np.ndarray] | None = No
 # ---------------------------------------------------------------------------------
 # the chunked, resumable loop
 # ---------------------------------------------------------------------------------
+def _load_chunk(path: Path | None, lo: int, hi: int) -> dict[str, np.ndarray] | None:
+    """A finished chunk's arrays, or None (no cache, not there, unreadable, other bounds)."""
+    if path is None or not path.exists():
+        return None
+    try:
+        with np.load(path) as z:
+            part = {f: z[f] for f in z.files if not f.startswith("__")}
+            ok = int(z["__lo"]) == lo and int(z["__hi"]) == hi
+    except Exception:  # unreadable: recompute it
+        return None
+    return part if ok else None
+
+
 def _progress_bar(total: int, desc: str, progress: bool, unit: str):
     return tqdm(total=total, desc=desc, unit=unit, disable=not progress, file=sys.stderr,
                 dynamic_ncols=True, leave=False)
@@ -197,23 +202,20 @@ def run_chunked(
             if not meta.exists():
                 atomic_write_text(meta, json_text({"name": name, "config": full_config},
                                                   indent=1, sort_keys=True, default=str))
-    parts: list[dict[str, np.ndarray] | None] = [None] * n_chunks
-    bar = _progress_bar(n, name, progress, unit)
+    bounds = [(k * chunk_size, min((k + 1) * chunk_size, n)) for k in range(n_chunks)]
+    paths = [None if folder is None else folder / f"chunk_{k:05d}.npz" for k in range(n_chunks)]
+    parts = [_load_chunk(path, lo, hi) for path, (lo, hi) in zip(paths, bounds, strict=True)]
+    # several processes: a chunk is reused only if every process could read it, so all
+    # of them compute the same chunks (each chunk's computation is a collective)
+    agreed = distributed.all_true([p is not None for p in parts], f"the finished chunks of {name}")
+    parts = [p if ok else None for p, ok in zip(parts, agreed, strict=True)]
+    bar = _progress_bar(n, name, progress and is_writer(), unit)
     try:
-        for k in range(n_chunks):
-            lo, hi = k * chunk_size, min((k + 1) * chunk_size, n)
-            path = folder / f"chunk_{k:05d}.npz" if folder is not None else None
-            if path is not None and path.exists():
-                try:
-                    with np.load(path) as z:
-                        part = {f: z[f] for f in z.files if not f.startswith("__")}
-                        ok = int(z["__lo"]) == lo and int(z["__hi"]) == hi
-                except Exception:  # unreadable: recompute it
-                    ok = False
-                if ok:
-                    parts[k] = part
-                    bar.update(hi - lo)
-                    continue
+        for k, (lo, hi) in enumerate(bounds):
+            path = paths[k]
+            if parts[k] is not None:
+                bar.update(hi - lo)
+                continue
             t0 = time.perf_counter()
             part = {f: np.asarray(v) for f, v in compute(lo, hi).items()}
             wall = time.perf_counter() - t0
