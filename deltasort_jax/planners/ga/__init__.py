@@ -12,8 +12,9 @@ item). By concern:
   (traced rates and miss penalty: sweeping them does not recompile) and the
   user-facing :class:`GAConfig` (both, the paper's defaults);
 * :mod:`.operators` -- tournament selection, OX1 / PMX crossover, swap / inversion
-  mutation, on one individual;
-* :mod:`.planner` -- :func:`init` / :func:`ask` / :func:`tell`, the fitness, and
+  mutation, on one individual (PMX also row-batched, :func:`pmx_rows`);
+* :mod:`.planner` -- :func:`init` / :func:`ask` / :func:`tell`, the fitness (the pointer
+  form :func:`pointer_fitness` for single beats where :func:`pointer_form_exact`), and
   :func:`plan_beat` (one beat; :func:`plan` is it as a planner).
 
 The GA is registered as the planner ``"ga"`` in :mod:`deltasort_jax.planners`; plan
@@ -21,7 +22,17 @@ a layout with ``planners.plan_run("ga", key, layout, params, GAConfig(...))``.
 """
 
 from .config import CROSSOVERS, DEFAULT_PARAMS, GAConfig, GAParams, GASizes, check_config, check_params
-from .operators import CROSSOVER_FNS, inversion_mutation, ox1, pmx, ranks_of, swap_mutation, tournament
+from .operators import (
+    CROSSOVER_FNS,
+    CROSSOVER_ROWS,
+    inversion_mutation,
+    ox1,
+    pmx,
+    pmx_rows,
+    ranks_of,
+    swap_mutation,
+    tournament,
+)
 from .planner import (
     GAState,
     ask,
@@ -30,13 +41,16 @@ from .planner import (
     plan,
     plan_beat,
     plan_fitness,
+    pointer_fitness,
+    pointer_form_exact,
     population_fitness,
     tell,
 )
 
 __all__ = [
-    "CROSSOVERS", "CROSSOVER_FNS", "DEFAULT_PARAMS", "GAConfig", "GAParams", "GASizes", "GAState", "ask",
+    "CROSSOVERS", "CROSSOVER_FNS", "CROSSOVER_ROWS", "DEFAULT_PARAMS", "GAConfig", "GAParams", "GASizes", "GAState", "ask",
     "check_config", "check_params", "heuristic_seeds", "init", "inversion_mutation", "ox1", "plan",
-    "plan_beat", "plan_fitness", "pmx", "population_fitness", "ranks_of",
+    "plan_beat", "plan_fitness", "pmx", "pmx_rows", "pointer_fitness", "pointer_form_exact", "population_fitness",
+    "ranks_of",
     "swap_mutation", "tell", "tournament",
 ]

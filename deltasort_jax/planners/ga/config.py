@@ -89,6 +89,12 @@ class GASizes:
             are x-sorted) and the greedy (eq. 11) order; otherwise random, as in the paper.
         beat_batch: beats planned at once (the ``batch_apply`` chunk; bounds memory).
         unroll: ``lax.scan`` unroll of the simulator's slot loop (speed only).
+        fitness: ``"full"`` (the default: every plan simulated by the engine's beat
+            program) or ``"pointer"`` (single beats where
+            :func:`deltasort_jax.planners.ga.planner.pointer_form_exact` holds: the O(1)
+            per-slot pointer form, about 2x faster; the same beat times up to 1-2 float32
+            ulp, which can steer the search to other plans, so it is opt-in and the
+            published GES numbers use ``"full"``).
     """
 
     pop_size: int = 100
@@ -99,9 +105,12 @@ class GASizes:
     seed_heuristics: bool = False
     beat_batch: int = 32
     unroll: int = 1
+    fitness: str = "full"
 
     def __post_init__(self) -> None:
         _int_in("pop_size", self.pop_size, 2, 1_000_000)
+        if self.fitness not in FITNESS_FORMS:
+            raise ValueError(f"fitness must be one of {FITNESS_FORMS}, got {self.fitness!r}")
         _int_in("generations", self.generations, 1, 1_000_000)
         _int_in("tournament_size", self.tournament_size, 1, self.pop_size)
         if self.crossover not in CROSSOVERS:
@@ -119,6 +128,7 @@ class GASizes:
 
 
 SIZES = tuple(f.name for f in dataclasses.fields(GASizes))
+FITNESS_FORMS = ("full", "pointer")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +153,7 @@ class GAConfig:
     miss_penalty_s: float = DEFAULT_PARAMS.miss_penalty_s
     beat_batch: int = 32
     unroll: int = 1
+    fitness: str = "full"
 
     def __post_init__(self) -> None:
         self.validate()

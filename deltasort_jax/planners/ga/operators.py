@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 
 
@@ -72,6 +73,29 @@ def pmx(p1, p2, a, b):
     return jnp.where(in_seg, p1, step[p2]).astype(p1.dtype)
 
 
+def _take_rows(arr, idx):
+    """``arr[c, idx[c, k]]`` for every row c: one flat gather (XLA:CPU runs it ~1.3x
+    faster than the batched gather a ``vmap`` of ``arr[idx]`` becomes)."""
+    c, n = idx.shape
+    off = (jnp.arange(c, dtype=idx.dtype) * arr.shape[1])[:, None]
+    return arr.reshape(-1)[(idx + off).reshape(-1)].reshape(c, n)
+
+
+def pmx_rows(p1, p2, a, b):
+    """:func:`pmx` of C pairs at once: ``p1``, ``p2`` (C, N), cut points ``a``, ``b`` (C,);
+    the same children, with flat gathers (:func:`_take_rows`). Returns (C, N)."""
+    c, n = p1.shape
+    a, b = _ordered(a, b)
+    pos = jnp.arange(n, dtype=p1.dtype)
+    in_seg = (pos >= a[:, None]) & (pos <= b[:, None])
+    off = (jnp.arange(c, dtype=p1.dtype) * n)[:, None]
+    pos1 = jnp.zeros(c * n, p1.dtype).at[(p1 + off).reshape(-1)].set(jnp.tile(pos, c)).reshape(c, n)
+    step = jnp.where(_take_rows(in_seg, pos1), _take_rows(p2, pos1), pos).astype(p1.dtype)
+    for _ in range(max(1, math.ceil(math.log2(n)))):  # step^(2^k): chains are shorter than N
+        step = _take_rows(step, step)
+    return jnp.where(in_seg, p1, _take_rows(step, p2)).astype(p1.dtype)
+
+
 def swap_mutation(perm, i, j):
     """Swap the genes at positions ``i`` and ``j`` (a no-op if equal)."""
     return perm.at[i].set(perm[j]).at[j].set(perm[i])
@@ -98,3 +122,5 @@ def tournament(draws, fitness):
 
 
 CROSSOVER_FNS = {"ox1": ox1, "pmx": pmx}
+# the row-batched forms ask() uses (the same children as vmap of CROSSOVER_FNS, tested)
+CROSSOVER_ROWS = {"ox1": jax.vmap(ox1), "pmx": pmx_rows}

@@ -14,7 +14,10 @@
   :class:`deltasort_jax.planners.base.Planner` (priority ranks + aux), through which
   :func:`deltasort_jax.planners.base.plan_run` plans whole layouts.
 * **Cost.** ``pop_size + generations * (pop_size - elite)`` beat simulations per beat
-  (29 500 at the paper's sizes), each a 60-step scan. A generation's children are
+  (29 500 at the paper's sizes), each a 60-step scan. For single beats where
+  :func:`pointer_form_exact` holds (the paper's scene) a generation's children are
+  simulated in the pointer form (:func:`pointer_fitness`: each plan tests only the item
+  it points at, O(1) per plan and slot). Otherwise they are
   simulated together as one plan batch of the beat (:func:`population_fitness`:
   ``priority`` (N, P), item-major, so the per-step reductions run across contiguous
   plans and the reachability test is one comparison with the beat's shared deadline
@@ -30,10 +33,19 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ...engine.simulate import simulate_beat
+from ...engine.simulate import beat_tables, simulate_beat
+from ...model.motion import (
+    INTERCEPT_NEWTON_STEPS,
+    bow_path_length,
+    bow_path_length_slope,
+    contraction_slope,
+    modified_trapezoid_duration,
+    modified_trapezoid_duration_slope,
+    move_duration,
+)
 from ..base import Plan
 from .config import GAParams, GASizes
-from .operators import CROSSOVER_FNS, inversion_mutation, ranks_of, swap_mutation, tournament
+from .operators import CROSSOVER_ROWS, inversion_mutation, ranks_of, swap_mutation, tournament
 
 
 class GAState(NamedTuple):
@@ -105,7 +117,7 @@ def ask(key, state: GAState, config: GASizes, ga_params: GAParams):
     cut = _below(bits[:, 2 * ts: 2 * ts + 6], n)
     u = _unit(bits[:, 2 * ts + 6:])
     rate = lambda r: jnp.asarray(r, u.dtype)
-    cross = jax.vmap(CROSSOVER_FNS[config.crossover])(p1, p2, cut[:, 0], cut[:, 1])
+    cross = CROSSOVER_ROWS[config.crossover](p1, p2, cut[:, 0], cut[:, 1])
     child = jnp.where((u[:, 0] < rate(ga_params.crossover_rate))[:, None], cross, p1)
     swapped = jax.vmap(swap_mutation)(child, cut[:, 2], cut[:, 3])
     child = jnp.where((u[:, 1] < rate(ga_params.swap_rate))[:, None], swapped, child)
@@ -163,16 +175,157 @@ def plan_fitness(perm, items_xy, params, config: GASizes, ga_params: GAParams, t
 
 def population_fitness(population, items_xy, params, config: GASizes, ga_params: GAParams, t0=0.0,
                        robot_xy=None, wait: bool = True):
-    """:func:`plan_fitness` of every plan of a population (P, N) -> (P,), in one
+    """:func:`plan_fitness` of every plan of a population (P, N) -> (P,).
+
+    With ``config.fitness == "pointer"``, single beats (``wait`` False) where
+    :func:`pointer_form_exact` holds (the paper's scene): :func:`pointer_fitness`, O(1)
+    per plan and slot. Otherwise (the default) one
     plan-batched simulation of the beat (:func:`deltasort_jax.engine.simulate.simulate_beat`
     with ``priority`` (N, P): the plans share the beat's tables and the per-step
     reductions run across contiguous plans). The same numbers as ``vmap(plan_fitness)``,
-    up to the rounding of the reachability test (:class:`deltasort_jax.engine.simulate.BeatTables`).
+    up to the rounding of the reachability test (:class:`deltasort_jax.engine.simulate.BeatTables`)
+    and, in float32, of XLA's fused multiply-adds (1-2 ulp of the beat time, tested).
     """
-    ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
-    res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
-                        unroll=config.unroll, wait=wait)
-    return _fitness(res, ga_params)
+    def full(population):
+        ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
+        res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
+                            unroll=config.unroll, wait=wait)
+        return _fitness(res, ga_params)
+
+    if wait or config.fitness == "full":
+        return full(population)
+    # single beats: the pointer form where it is exact (a condition on the parameters
+    # only, so a real branch when they are shared by the beats of a batch)
+    return jax.lax.cond(pointer_form_exact(params, robot_xy),
+                        lambda pop: pointer_fitness(pop, items_xy, params, ga_params, t0, robot_xy), full,
+                        population)
+
+
+def pointer_form_exact(params, robot_xy=None, margin_s: float = 1e-3):
+    """Whether :func:`pointer_fitness` equals the full simulation for these parameters
+    (a traced () bool; it depends on the parameters and the start point only).
+
+    The ``order`` policy picks the first item of the plan that is neither placed nor
+    lost; the engine marks an item lost at the first slot where the decision time is
+    past its deadline from where the robot stands (``t >= deadline[src, j]``,
+    :func:`deltasort_jax.model.motion.meet_deadline`). The pointer form tests only the
+    item the plan points at, when it points at it. The two agree if an item that missed
+    its deadline at an earlier slot ``a`` also misses it at the later slot ``b``: the
+    deadlines differ by at most ``L |P_a - P_b|`` (``L``:
+    :func:`deltasort_jax.model.motion.contraction_slope`, ``|dT(S(d))/dd| <= L``), and the
+    clock advanced by at least ``(b - a) dt_min``, ``dt_min`` = both dwells and two
+    moves of zero length; so ``L |P_a - P_b| + margin_s <= (b - a) dt_min`` for every
+    pair of places the robot leaves from suffices (``margin_s`` covers the rounding of
+    the float32 deadlines, ~1e-5 s). The paper's scene passes with 0.23 s to spare.
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    start = params.start_xy_mm if robot_xy is None else robot_xy
+    src = jnp.concatenate([jnp.asarray(start, dtype)[None, :], params.slots_mm[:-1].astype(dtype)])
+    gap = jnp.sqrt(jnp.sum((src[:, None, :] - src[None, :, :]) ** 2, axis=-1))
+    steps = jnp.abs(jnp.arange(src.shape[0])[:, None] - jnp.arange(src.shape[0])[None, :]).astype(dtype)
+    lip = contraction_slope(params.v_max_mm_s, params.a_max_mm_s2, params.h_mm)
+    dt_min = params.pick_dwell_s + params.place_dwell_s + 2.0 * move_duration(jnp.zeros((), dtype), params)
+    ok = (lip * gap + margin_s <= steps * dt_min) | (steps == 0)
+    return jnp.all(ok)
+
+
+def _intercept_early_exit(from_x, from_y, ax, ay, params):
+    """:func:`deltasort_jax.model.motion.intercept_time` (same start, update and at most
+    :data:`INTERCEPT_NEWTON_STEPS` Newton steps, written with the same operations),
+    stopping once a step changes no lane: tau is then a fixed point of the update, so
+    the remaining steps would return it bit for bit. At a few mm/s two or three steps
+    reach it instead of six."""
+    v = params.belt_speed_mm_s
+
+    def g_and_slope(tau):
+        x = ax - v * tau
+        d = jnp.sqrt((x - from_x) ** 2 + (ay - from_y) ** 2)
+        s = bow_path_length(d, params.h_mm, params.corner_radius_mm)
+        g = modified_trapezoid_duration(s, params.v_max_mm_s, params.a_max_mm_s2)
+        dd_dtau = jnp.where(d > 0, -v * (x - from_x) / jnp.where(d > 0, d, 1.0), 0.0)
+        dg = (
+            modified_trapezoid_duration_slope(s, params.v_max_mm_s, params.a_max_mm_s2)
+            * bow_path_length_slope(d, params.h_mm, params.corner_radius_mm)
+            * dd_dtau
+        )
+        return g, dg
+
+    def cond(state):
+        k, _, changed = state
+        return (k < INTERCEPT_NEWTON_STEPS) & changed
+
+    def body(state):
+        k, tau, _ = state
+        g, dg = g_and_slope(tau)
+        new = tau - (g - tau) / (dg - 1.0)
+        return k + 1, new, jnp.any(new != tau)
+
+    tau0, _ = g_and_slope(jnp.zeros_like(ax))
+    return jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), tau0, jnp.array(True)))[1]
+
+
+def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, robot_xy=None):
+    """:func:`population_fitness` of a single beat (every item inside the workspace at
+    ``t0``, no waiting) in O(1) per plan and slot instead of a pass over the items.
+
+    Each plan keeps a pointer to its next rank: at slot ``i`` the pointed-at item is
+    taken if the clock is before its deadline from where the robot stands (row ``i`` of
+    :func:`deltasort_jax.engine.simulate.beat_tables`' deadline table, as the engine's
+    plan batch), else it is lost and the pointer moves on (a short ``while_loop``);
+    then eq. 9 (:func:`_intercept_early_exit`), the dwells and the move to the slot, in
+    the engine's operations and order. Valid where :func:`pointer_form_exact` holds
+    (:func:`population_fitness` checks it and falls back to the full simulation);
+    equal to it bit for bit there (tested).
+
+    Args:
+        population: (P, N) int32 permutations.
+        items_xy: (N, 2) items at t = 0 of the run's clock, mm.
+        params: unbatched :class:`deltasort_jax.model.scene.Params`.
+        ga_params: :class:`GAParams` (its ``miss_penalty_s``).
+        t0: () when the beat starts, s.
+        robot_xy: (2,) robot position at t0 (default ``params.start_xy_mm``).
+    Returns:
+        (P,) fitness, s.
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    items_xy = jnp.asarray(items_xy, dtype)
+    npl, n = population.shape
+    x0, y0 = items_xy[:, 0], items_xy[:, 1]
+    robot = jnp.asarray(params.start_xy_mm if robot_xy is None else robot_xy, dtype)
+    deadline = beat_tables(x0, y0, params, robot).deadline  # (N + 1, N): row i for slot i
+    sources = jnp.concatenate([robot[None, :], params.slots_mm[:-1].astype(dtype)])
+    v = params.belt_speed_mm_s
+    t0 = jnp.asarray(t0, dtype)
+    flat = population.reshape(-1)
+    row0 = jnp.arange(npl, dtype=jnp.int32) * n
+
+    def step(carry, xs):
+        t, ptr, filled = carry
+        slot_xy, src_xy, drow = xs
+
+        def look(p):  # the pointed-at item, and whether it is lost (cannot be met any more)
+            j = flat[row0 + jnp.minimum(p, n - 1)]
+            return j, (p < n) & ~(t < drow[j])
+
+        def skip(state):
+            p, _, lost = state
+            p = p + lost
+            return (p, *look(p))
+
+        ptr, j, _ = jax.lax.while_loop(lambda state: jnp.any(state[2]), skip, (ptr, *look(ptr)))
+        has = ptr < n
+        ax, ay = x0[j] - v * t, y0[j]
+        tau = _intercept_early_exit(src_xy[0], src_xy[1], ax, ay, params)
+        pick_x = ax - v * tau
+        d2 = jnp.sqrt((slot_xy[0] - pick_x) ** 2 + (slot_xy[1] - ay) ** 2)
+        t_place = t + tau + params.pick_dwell_s + move_duration(d2, params)
+        t_free = t_place + params.place_dwell_s
+        return (jnp.where(has, t_free, t), ptr + has, filled + has.astype(jnp.int32)), None
+
+    init = (jnp.full(npl, t0, dtype), jnp.zeros(npl, jnp.int32), jnp.zeros(npl, jnp.int32))
+    (t, _, filled), _ = jax.lax.scan(step, init, (params.slots_mm.astype(dtype), sources, deadline[:-1]))
+    misses = (n - filled).astype(dtype)
+    return (t - t0) + jnp.asarray(ga_params.miss_penalty_s, dtype) * misses
 
 
 def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None, wait: bool = True):
