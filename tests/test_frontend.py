@@ -4,14 +4,13 @@ perfect-sensing equivalence, miss causes, wasted moves, no recompiles, bad input
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import jax
 import numpy as np
 import pandas as pd
 import pytest
 
+from deltasort_jax.cli.main import main
 from deltasort_jax.engine.events import events_frame, sensed_events_frame
 from deltasort_jax.engine.frontend import check_vision, vision_run_jit
 from deltasort_jax.engine.simulate import simulate_run
@@ -205,34 +204,31 @@ def test_vision_checks():
 
 
 # ---------------------------------------------------------------------------------
-# the command line
+# the command line (in process: the programs compiled above are reused)
 # ---------------------------------------------------------------------------------
-def _cli(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "deltasort_jax", *args], capture_output=True, text=True)
-    if check:
-        assert proc.returncode == 0, proc.stderr
-    return proc
-
-
-def test_cli_vision_json_and_simulate_vision(tmp_path):
+def test_cli_vision_json_and_simulate_vision(tmp_path, capsys):
     scene = tmp_path / "s.toml"
     scene.write_text("preset = \"paper\"\nitems_per_beat = 12\nbox_rows = 3\nbox_cols = 4\n"
                      "item_density_per_m = 120.0\ndetect_prob = 1.0\ndetect_sigma_mm = 0.0\n"
                      "encoder_resolution_mm = 0.0\nfilter_tol_mm = 0.001\n")
-    out = json.loads(_cli("vision", "--json", "--scene", str(scene), "--seeds", "2", "--beats", "3",
-                          "--speed", "8").stdout)
+    assert main(["vision", "--json", "--scene", str(scene), "--seeds", "2", "--beats", "3", "--speed", "8"]) == 0
+    out = json.loads(capsys.readouterr().out)
     for key in ("items", "frames", "detections", "tracks", "duplicate_tracks", "merged_items", "undetected_items",
                 "position_error_mm_mean", "position_error_mm_p99", "pick_success_rate", "misses_by_cause"):
         assert key in out
     assert out["items"] == out["tracks"] == 2 * 3 * 12 and out["pick_success_rate"] == 1.0
     e1, e2 = tmp_path / "a.csv", tmp_path / "b.csv"
     # the program of test_perfect_sensing_gives_the_events_of_perfect_positions[continuous-fs-float64]
-    common = ("simulate", "--scene", str(scene), "--mode", "continuous", "--beats", "4", "--speed", "60", "--x64",
-              "--policy", "fs", "--seed", "2")
-    _cli(*common, "--events", str(e1))
-    _cli(*common, "--vision", "--events", str(e2))
+    common = ["simulate", "--scene", str(scene), "--mode", "continuous", "--beats", "4", "--speed", "60", "--x64",
+              "--policy", "fs", "--seed", "2"]
+    assert main([*common, "--events", str(e1)]) == 0
+    capsys.readouterr()
+    assert main([*common, "--vision", "--events", str(e2), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["vision"] is True and summary["phantom"] == summary["pick_failed"] == 0
+    assert sum(summary["misses_by_cause"].values()) == summary["misses"] == summary["misses_by_cause"]["passed"]
     pd.testing.assert_frame_equal(pd.read_csv(e1), pd.read_csv(e2))
-    bad = _cli("simulate", "--vision", "--speed", "0", check=False)
-    assert bad.returncode == 2 and "deltasort: error: --speed must be > 0" in bad.stderr
-    bad = _cli("simulate", "--stream", "poisson", "--rate", "2", check=False)
-    assert bad.returncode == 2 and "needs --mode continuous" in bad.stderr
+    assert main(["simulate", "--vision", "--speed", "0"]) == 2
+    assert "deltasort: error: --speed must be > 0" in capsys.readouterr().err
+    assert main(["simulate", "--stream", "poisson", "--rate", "2"]) == 2
+    assert "needs --mode continuous" in capsys.readouterr().err

@@ -21,7 +21,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ..engine.frontend import check_vision
 from ..engine.simulate import check_run_size
+from ..engine.streams import check_stream
 from ..files import atomic_write_text, check_output_dir
 from ..model.scene import load_scene
 from ..planners.ga import GAConfig
@@ -44,6 +46,8 @@ from ..studies.strategies import check_strategies
 from ..studies.table2 import run_table2
 from ..studies.table3 import run_table3
 from ..studies.table4 import run_table4
+from .args import add_stream_args, add_vision_arg, stream_spec
+from .core import warn_lines
 
 DEFAULT_OUT = "results"
 
@@ -180,10 +184,19 @@ def validate_table4(args, ctx):
     check_strategies(_strategies(args.strategies, TABLE4_STRATEGIES), planners=False)
 
 
+def set_front_end(args, ctx, speeds) -> None:
+    """``--stream ...`` and ``--vision`` of a continuous sweep into its context (checked)."""
+    ctx.stream = check_stream(stream_spec(args), ctx.scene, "continuous", max(speeds))
+    ctx.vision = bool(args.vision)
+    if ctx.vision:
+        warn_lines(check_vision(ctx.scene, ctx.stream, speeds))
+
+
 def cmd_table4(args) -> int:
     t0 = time.perf_counter()
     ctx = make_context(args)
     validate_table4(args, ctx)
+    set_front_end(args, ctx, args.speeds)
     start_jax(args)
     run_table4(ctx, seed=args.seed, seeds=args.seeds, beats=args.beats, speeds=args.speeds,
                strategies=_strategies(args.strategies, TABLE4_STRATEGIES))
@@ -210,6 +223,7 @@ def cmd_matching_speed(args) -> int:
     t0 = time.perf_counter()
     ctx = make_context(args)
     validate_matching(args, ctx)
+    set_front_end(args, ctx, args.bracket)
     start_jax(args)
     run_matching_speed(ctx, seed=args.seed, seeds=args.seeds, beats=args.beats, bracket=tuple(args.bracket),
                        iters=args.iters, grid_seeds=args.grid_seeds, grid_step=args.grid_step,
@@ -319,6 +333,8 @@ def register(sub) -> None:
                    help="belt speeds, mm/s (default 6.5 7 7.14 7.41 7.5 7.72 8 8.5)")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(TABLE4_STRATEGIES)})")
+    add_stream_args(p)
+    add_vision_arg(p)
     p.set_defaults(func=cmd_table4)
 
     p = sub.add_parser("matching-speed", help="largest belt speed with no miss, per stream (bisection)",
@@ -342,6 +358,8 @@ def register(sub) -> None:
                    help=f"single beats for BT at 7 mm/s in L_beat / BT (default {ms['bt_beats']})")
     p.add_argument("--strategies", nargs="+", default=None,
                    help=f"strategies (default {' '.join(MATCHING_STRATEGIES)})")
+    add_stream_args(p)
+    add_vision_arg(p)
     p.set_defaults(func=cmd_matching_speed)
 
     p = sub.add_parser("reproduce", help="every experiment, then REPORT.md and manifest.json",

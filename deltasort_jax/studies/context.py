@@ -33,6 +33,10 @@ class Context:
         chunk_continuous: continuous runs per chunk.
         chunk_ga: GES beats per chunk.
         dtype: float dtype of the simulation.
+        stream: the item stream of the sweeps' random layouts
+            (:class:`deltasort_jax.engine.streams.StreamSpec`; None: the paper's beats).
+        vision: the sweeps plan and pick from the camera's tracks
+            (:mod:`deltasort_jax.engine.frontend`).
     """
 
     scene: Scene = dataclasses.field(default_factory=Scene)
@@ -44,6 +48,8 @@ class Context:
     chunk_continuous: int = 200  # = the default stream count: no padded runs
     chunk_ga: int = 4
     dtype: Any = np.float32
+    stream: Any = None
+    vision: bool = False
 
     def __post_init__(self) -> None:
         self.out_dir = Path(self.out_dir)

@@ -27,8 +27,9 @@ import numpy as np
 
 from ..model.scene import ORDERS, make_params
 from ..planners import get_planner, resolve_params, single_beat_kernel
+from ..runtime.frontend import PAPER_STREAM, simulate_design_streams
 from ..runtime.parallel import batch_apply, chunk_plan, get_devices
-from ..runtime.sweeps import Design, beats_for_seeds, run_chunked, run_kernel, simulate_design
+from ..runtime.sweeps import Design, beats_for_seeds, run_chunked, run_kernel
 from .context import Context
 from .strategies import canonical_index, get_strategy
 
@@ -68,9 +69,10 @@ def single_beats(ctx: Context, policy: str, strategies, seed: int, n: int, speed
     k = np.arange(len(strategies))
     grid_k, grid_v, grid_s = np.meshgrid(k, speeds, seed + np.arange(n), indexing="ij")
     design = Design(grid_s.ravel(), grid_v.ravel(), o_idx[grid_k.ravel()], lams[grid_k.ravel()])
-    res = simulate_design(f"single-{policy}", ctx.scene, policy, "single", 1, design,
-                          chunk_size=ctx.chunk_single, dtype=ctx.dtype, cache_dir=ctx.cache_dir,
-                          progress=ctx.progress, devices=ctx.devices)
+    res = simulate_design_streams(f"single-{policy}", ctx.scene, policy, "single", 1, design,
+                                  spec=ctx.stream or PAPER_STREAM, vision=ctx.vision,
+                                  chunk_size=ctx.chunk_single, dtype=ctx.dtype, cache_dir=ctx.cache_dir,
+                                  progress=ctx.progress, devices=ctx.devices)
     shape = (len(orders), speeds.size, n)
     return {s: {f: v[:, 0].reshape(shape)[i] for f, v in res.items()} for i, s in enumerate(strategies)}
 
@@ -102,10 +104,10 @@ def continuous_runs(ctx: Context, policy: str, strategies, seeds, speeds, n_beat
         grid_s = np.broadcast_to(seeds[None, :], speeds.shape)
         shape = speeds.shape
     design = Design(grid_s.ravel(), grid_v.ravel(), o_idx[grid_k.ravel()], lams[grid_k.ravel()])
-    res = simulate_design(name or f"continuous-{policy}-{n_beats}", ctx.scene, policy, "continuous",
-                          n_beats, design, chunk_size=ctx.chunk_continuous, dtype=ctx.dtype,
-                          cache_dir=ctx.cache_dir, progress=ctx.progress if progress is None else progress,
-                          devices=ctx.devices)
+    res = simulate_design_streams(name or f"continuous-{policy}-{n_beats}", ctx.scene, policy, "continuous",
+                                  n_beats, design, spec=ctx.stream or PAPER_STREAM, vision=ctx.vision,
+                                  chunk_size=ctx.chunk_continuous, dtype=ctx.dtype, cache_dir=ctx.cache_dir,
+                                  progress=ctx.progress if progress is None else progress, devices=ctx.devices)
     return {s: {f: v.reshape(shape)[i] for f, v in res.items()} for i, s in enumerate(strategies)}
 
 
