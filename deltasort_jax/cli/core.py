@@ -10,18 +10,26 @@ import time
 import jax
 import numpy as np
 
-from ..engine.events import events_frame, read_plan_csv, write_events_csv
+from ..engine.events import events_frame, read_plan_csv, sensed_events_frame, write_events_csv
+from ..engine.frontend import CAUSES, check_vision, vision_run_jit
 from ..engine.policies import POLICIES, check_policy
 from ..engine.simulate import MODES, check_layout, check_run_size, simulate_run_jit
+from ..engine.streams import check_stream
+from ..engine.vision import vision_params, vision_sizes
 from ..files import check_output_file, json_text
 from ..model.layouts import random_beats, read_layout_csv
 from ..model.scene import ORDERS, load_scene, make_params
 from ..planners import PLANNERS, configure, get_planner, plan_run
+from ..planners.lookahead import CONFIGS as LOOKAHEAD_CONFIGS
+from ..planners.lookahead import check_config_items as check_lookahead_config
+from ..runtime.frontend import PAPER_STREAM, camera_keys, stream_layouts_for_seeds
 from ..runtime.sweeps import SEED_LIMIT, check_seed
 from ..studies.bench import BENCH_PLANNERS, BENCH_POLICIES, run_bench
+from ..studies.bench_vision import DEFAULT_STREAMS, bench_vision
+from .args import add_stream_args, add_vision_arg, stream_spec
 
 # command-line options that set fields of a planner's config (where the planner has them)
-PLANNER_OPTIONS = ("pop_size", "generations")
+PLANNER_OPTIONS = ("pop_size", "generations", "window", "base", "width", "horizon", "beam")
 
 
 def sim_runners() -> tuple[str, ...]:
@@ -60,12 +68,17 @@ def cmd_scene(args) -> int:
 
 
 # ---------------------------------------------------------------------------------
-def planner_config(name: str, args):
+def planner_config(name: str, args, scene=None):
     """The config of planner ``name`` with the command-line options it has
-    (:data:`PLANNER_OPTIONS`) set where given."""
+    (:data:`PLANNER_OPTIONS`) set where given; with ``scene``, a look-ahead planner also
+    takes the scene's ``lookahead_mm`` and its sizes are checked against its items per beat."""
     planner = get_planner(name)
     fields = {f.name for f in dataclasses.fields(planner.config_type)}
-    return configure(planner, **{k: getattr(args, k, None) for k in PLANNER_OPTIONS if k in fields})
+    config = configure(planner, **{k: getattr(args, k, None) for k in PLANNER_OPTIONS if k in fields})
+    if scene is not None and name in LOOKAHEAD_CONFIGS:
+        config = check_lookahead_config(name, dataclasses.replace(config, lookahead_mm=scene.lookahead_mm),
+                                        scene.items_per_beat)
+    return config
 
 
 def run_simulation(scene, layout, policy, order, speed, lam, mode, seed=0, priority=None,
@@ -101,7 +114,15 @@ def cmd_simulate(args) -> int:
         check_run_size(args.beats, scene)
     speed = scene.belt_speed_mm_s if args.speed is None else args.speed
     make_params(scene, args.order, speed, args.lam)  # validate before any compilation
-    config = planner_config(args.policy, args) if args.policy in PLANNERS else None
+    config = planner_config(args.policy, args, scene) if args.policy in PLANNERS else None
+    spec = check_stream(stream_spec(args), scene, args.mode, speed)
+    if args.layout and spec != PAPER_STREAM:
+        raise ValueError("--stream draws random layouts; it cannot be combined with --layout")
+    if args.vision:
+        if args.policy in PLANNERS or args.policy == "order":
+            raise ValueError(f"--vision works with the step policies ({', '.join(p for p in sim_runners() if p not in PLANNERS and p != 'order')}), "
+                             f"not --policy {args.policy}")
+        warn_lines(check_vision(scene, spec, speed))
     check_output_file(args.events, "--events",
                       inputs=(("--scene", args.scene), ("--layout", args.layout), ("--plan", args.plan)))
     if args.layout:
@@ -112,29 +133,56 @@ def cmd_simulate(args) -> int:
             layout = layout[: args.beats]
     else:
         n_beats = args.beats or (50 if args.mode == "continuous" else 10)
-        layout = np.asarray(random_beats(jax.random.PRNGKey(args.seed), scene, n_beats,
-                                         stream=args.mode == "continuous"))
-    layout = check_layout(layout, scene, args.mode)
+        if spec == PAPER_STREAM:
+            layout = np.asarray(random_beats(jax.random.PRNGKey(args.seed), scene, n_beats,
+                                             stream=args.mode == "continuous"))
+        else:  # valid by construction (streams.py); a sparse poisson stream may reach far upstream
+            layout = stream_layouts_for_seeds([args.seed], scene, n_beats, spec, args.mode == "continuous",
+                                              np.float64, [speed])[0]
+    if args.layout or spec == PAPER_STREAM:
+        layout = check_layout(layout, scene, args.mode)
     check_run_size(layout.shape[0], scene)
     priority = None
     if args.plan:
         priority = read_plan_csv(args.plan, layout.shape[0], scene.items_per_beat)
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
     t0 = time.perf_counter()
-    res = run_simulation(scene, layout, args.policy, args.order, speed, args.lam, args.mode,
-                         args.seed, priority, config, dtype)
+    if args.vision:
+        vres = run_sensed(scene, layout, args.policy, args.order, speed, args.lam, args.mode, args.seed, dtype)
+        res = vres.result
+    else:
+        res = run_simulation(scene, layout, args.policy, args.order, speed, args.lam, args.mode,
+                             args.seed, priority, config, dtype)
     wall = time.perf_counter() - t0
     if args.events:
-        write_events_csv(args.events, events_frame(res, args.policy, args.order))
+        frame = (sensed_events_frame(vres, args.policy, args.order, args.mode, scene.items_per_beat)
+                 if args.vision else events_frame(res, args.policy, args.order))
+        write_events_csv(args.events, frame)
     bt = res.beat_time_s.astype(np.float64)
+    misses = int(res.misses.sum())
+    if args.vision:  # boxes that got no track at all (the spare ones at the end) are not beats
+        used = np.any(res.events.item >= 0, axis=1) | (np.arange(bt.size) < layout.shape[0])
+        bt = bt[used]
+        misses = int(np.sum(vres.cause >= 0))
     summary = {
         "policy": args.policy, "order": args.order, "mode": args.mode, "belt_speed_mm_s": speed,
-        "lambda": scene.lambda_ if args.lam is None else args.lam, "beats": int(layout.shape[0]),
+        "lambda": scene.lambda_ if args.lam is None else args.lam, "beats": int(bt.size),
         "mean_beat_time_s": float(bt.mean()), "sd_beat_time_s": float(bt.std(ddof=1)) if bt.size > 1 else 0.0,
-        "total_time_s": float(res.t_end_s.max()), "misses": int(res.misses.sum()),
+        "total_time_s": float(res.t_end_s.max()), "misses": misses,
         "strokes_mm": float(res.strokes_mm.sum()), "beat_time_s": [round(float(b), 6) for b in bt],
         "wall_s": round(wall, 3),
     }
+    if spec != PAPER_STREAM:
+        summary["stream"] = spec.label()
+    if args.vision:
+        status = res.events.status
+        summary.update(
+            vision=True,
+            **{k: (int(v) if np.issubdtype(np.asarray(v).dtype, np.integer) else _finite(v))
+               for k, v in vres.metrics.items()},
+            picked=int(np.sum(status == 1)), pick_failed=int(np.sum(status == 2)), phantom=int(np.sum(status == 3)),
+            misses_by_cause={c: int(np.sum(vres.cause == i)) for i, c in enumerate(CAUSES)},
+        )
     if args.json:
         print(json_text(summary))
     else:
@@ -145,14 +193,44 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _finite(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def warn_lines(lines) -> None:
+    for line in lines:
+        print(f"deltasort: warning: {line}", file=sys.stderr)
+
+
+def run_sensed(scene, layout, policy, order, speed, lam, mode, seed=0, dtype=np.float64):
+    """One sensed run of a layout (``simulate --vision``): camera key of ``seed``
+    (:func:`deltasort_jax.runtime.frontend.camera_keys`); returns the numpy
+    :class:`deltasort_jax.engine.frontend.VisionResult`."""
+    params = make_params(scene, order, speed, lam, dtype=dtype)
+    n = layout.shape[1] * (layout.shape[0] if mode == "continuous" else 1)
+    sizes = vision_sizes(scene, n)
+    out = vision_run_jit(camera_keys([seed])[0], layout, params, vision_params(scene, dtype), sizes=sizes,
+                         policy=policy, mode=mode)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
 # ---------------------------------------------------------------------------------
 def cmd_bench(args) -> int:
     scene = load_scene(args.scene)
+    if args.vision:
+        speed = scene.belt_speed_mm_s if args.speed is None else args.speed
+        make_params(scene, args.order, speed)  # validates the speed
+        check_policy(args.policy, BENCH_POLICIES)
+        out = bench_vision(scene, streams=args.batch or DEFAULT_STREAMS, beats=args.beats, policy=args.policy,
+                           speed=speed, seed=check_seed(args.seed), repeats=args.repeats)
+        print(json_text(out) if args.json else "\n".join(f"{k:28s} {v}" for k, v in out.items()))
+        return 0
     config = configure(args.policy, pop_size=args.pop_size, generations=args.generations) \
         if args.policy in PLANNERS else None
     out = run_bench(scene, args.policy, args.batch, order=args.order, speed=args.speed, seed=args.seed,
                     repeats=args.repeats, numpy_batch=args.numpy_batch, numpy_beats=args.numpy_beats,
-                    ga_config=config)
+                    ga_config=config, mode=args.mode, beats=args.beats, python_beats=args.python_beats)
     if args.json:
         print(json_text(out))
     else:
@@ -179,18 +257,38 @@ def register(sub) -> None:
     p.add_argument("--plan", default=None, help="pick plan CSV (beat,item; e.g. an event log) for --policy order")
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
+    p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
+    p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
+    p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
+    p.add_argument("--horizon", type=int, default=None,
+                   help="rollout: base picks simulated after a candidate (default: to the end of the beat); "
+                        "beam: levels searched (default 3)")
+    p.add_argument("--beam", type=int, default=None, help="beam: partial orders kept per level (default 4)")
     p.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_stream_args(p)
+    add_vision_arg(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("bench", help="benchmark a policy on a batch of single beats (JSON)")
+    p = sub.add_parser("bench", help="benchmark a policy or the GA against its fastest NumPy baseline (JSON)")
     add_run_args(p, BENCH_POLICIES + BENCH_PLANNERS, lam=False)  # a benchmark times, at the scene's lambda
-    p.add_argument("--batch", type=int, default=4096, help="beats in the batch")
+    p.add_argument("--batch", type=int, default=None,
+                   help="beats in the batch (continuous: runs); default on the CPU 4096 (continuous 1024), "
+                        "on a GPU enough to fill it: 262144 (continuous 65536, ga 16384 with beat_batch 2048)")
+    p.add_argument("--mode", default="single",
+                   help="single beats, or continuous runs of --beats beats (Table 4's setting; not ga)")
+    p.add_argument("--beats", type=int, default=50, help="beats per continuous run")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best is reported)")
     p.add_argument("--numpy-batch", type=int, default=None,
-                   help="beats for the NumPy baseline (default: the whole batch)")
-    p.add_argument("--numpy-beats", type=int, default=2, help="beats for the NumPy GA baseline")
+                   help="beats (runs) for the NumPy baseline (default: the whole batch, at most 16384 "
+                        "beats / 1024 runs)")
+    p.add_argument("--numpy-beats", type=int, default=2, help="beats for the GA baselines (DEAP + NumPy)")
+    p.add_argument("--python-beats", type=int, default=0,
+                   help="beats for the plain NumPy/Python GA as well (~50 s each; default 0)")
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
+    p.add_argument("--vision", action="store_true",
+                   help="benchmark the front end: --batch streams (default 1000) of --beats beats, filtered and "
+                        "run through the camera, against perfect-sensing runs of the same streams")
     p.add_argument("--json", action="store_true", help="print JSON (docs/formats.md#bench-json)")
     p.set_defaults(func=cmd_bench)

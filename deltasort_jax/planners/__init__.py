@@ -4,6 +4,8 @@ The interface (:class:`Planner`, :func:`plan_run`, :func:`plan_and_replay`) is i
 :mod:`.base`; the built-in planners are registered here, in one place:
 
 * ``ga`` -- the paper's GES1 / GES2 genetic algorithm (:mod:`.ga`).
+* ``exact``, ``dp``, ``rollout``, ``beam`` -- the look-ahead planners after Han, Feng &
+  Yu (2020): subset DP, sliding-window DP, rollout and beam search (:mod:`.lookahead`).
 
 How to add a planner: write ``plan_beat(key, items_xy, params, static,
 planner_params, *, t0, robot_xy, wait) -> Plan`` (pure, traceable), a frozen config
@@ -14,7 +16,7 @@ static_of=..., params_of=...))``; ``plan_run(name, ...)`` then plans layouts wit
 
 import operator
 
-from . import ga
+from . import ga, lookahead
 from .base import (
     PLANNERS,
     Plan,
@@ -41,7 +43,27 @@ register_planner(Planner(
     modules=tuple(f"deltasort_jax.planners.{m}" for m in ("base", "ga.config", "ga.operators", "ga.planner")),
 ))
 
+_LOOKAHEAD_MODULES = ("base", "lookahead.common", "lookahead.exact", "lookahead.dp", "lookahead.rollout",
+                      "lookahead.beam")
+for _name, _module, _description in (
+    ("exact", lookahead.exact, "subset DP over every item of a beat (at most 20): the best order"),
+    ("dp", lookahead.dp, "sliding-window DP over the next W items (--window), re-planned at each pick"),
+    ("rollout", lookahead.rollout, "rollout of a base policy (--base, --width, --horizon): never worse than it"),
+    ("beam", lookahead.beam, "beam search (--beam, --horizon, --width), leaves completed by the base policy"),
+):
+    register_planner(Planner(
+        name=_name,
+        plan_beat=_module.plan_beat,
+        config_type=lookahead.CONFIGS[_name],
+        default_config=lookahead.CONFIGS[_name](),
+        description=_description,
+        static_of=lookahead.static_of,
+        params_of=lookahead.params_of,
+        check_params=lookahead.check_lookahead_params,
+        modules=tuple(f"deltasort_jax.planners.{m}" for m in _LOOKAHEAD_MODULES),
+    ))
+
 __all__ = [
-    "PLANNERS", "Plan", "PlanResult", "Planner", "configure", "ga", "get_planner", "plan_and_replay",
+    "PLANNERS", "Plan", "PlanResult", "Planner", "configure", "ga", "get_planner", "lookahead", "plan_and_replay",
     "plan_run", "register_planner", "resolve_params", "single_beat_kernel",
 ]

@@ -7,11 +7,16 @@ The keys are the studies' step names (:data:`deltasort_jax.studies.reproduce.STU
 
 from __future__ import annotations
 
-from . import bounds, calibration, figures, lambda_search
+from . import bounds, calibration, figures, lambda_search, vision
+from . import planners as lookahead_planners
 
 SECTIONS = {
     "lambda_search": lambda_search.report_md,
     "bounds": bounds.report_md,
     "calibration": calibration.report_md,
     "figures": figures.report_md,
+    "vision": vision.report_md,
+    "han_oneshot": lookahead_planners.oneshot_md,
+    "planners_paper": lookahead_planners.paper_md,
+    "planners_decision": lookahead_planners.decision_md,
 }

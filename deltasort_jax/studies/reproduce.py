@@ -28,8 +28,18 @@ import jax
 import numpy as np
 
 from ..files import atomic_write_text, json_text
+from ..runtime import distributed
 from ..runtime.sweeps import is_writer
-from . import bounds, calibration, figures, lambda_search
+from . import (
+    bounds,
+    calibration,
+    figures,
+    han_oneshot,
+    lambda_search,
+    planners_decision,
+    planners_paper,
+    vision,
+)
 from .context import Context
 from .matching_speed import run_matching_speed
 from .sizes import SIZES
@@ -79,6 +89,10 @@ STUDIES: tuple[Study, ...] = (
     Study("bounds", _analysis(bounds), "optimal bounds: how much any pick order can gain"),
     Study("calibration", _analysis(calibration), "search of the open parameters for the paper's numbers"),
     Study("figures", _analysis(figures), "the data of the paper's figures (drawn by the report)"),
+    Study("vision", _analysis(vision), "the front end: camera trigger, filter tolerance, matching speed with vision"),
+    Study("han_oneshot", _analysis(han_oneshot), "look-ahead planners: one-shot instances, one drop-off point"),
+    Study("planners_paper", _analysis(planners_paper), "look-ahead planners in the paper's scene (single beats)"),
+    Study("planners_decision", _analysis(planners_decision), "look-ahead planners: decision time per pick"),
 )
 STUDY_NAMES = tuple(s.name for s in STUDIES)
 
@@ -148,6 +162,7 @@ def run(ctx: Context, *, seed: int, profile: str, ga_config=None, steps=None,
     for study in STUDIES:
         if study.name not in steps:
             continue
+        distributed.barrier(f"reproduce {study.name}")  # several processes: the steps before are on disk
         t0 = time.perf_counter()
         entry: dict[str, Any] = {"step": study.name}
         try:

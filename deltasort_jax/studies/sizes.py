@@ -31,6 +31,18 @@ SIZES: dict[str, dict[str, dict]] = {
         "calibration": {"n_random": 800, "generations": 5, "children": 128, "elite": 24, "beats": 24, "top_k": 5,
                         "rescore_beats": 150, "joint_checked": 60, "max_gain": (600, 4, 96, 16, 8)},
         "figures": {"beats": 100, "ga_beats": 3},
+        # the look-ahead planners (issue 12): one-shot instances, fixed drop-off
+        "han_oneshot": {"ns": (8, 12, 16, 20), "instances": {8: 1000, 12: 1000, 16: 200, 20: 16},
+                        "ga_instances": 16, "ga_ns": (12, 20), "speed": 150.0, "windows": (5, 7, 9, 12), "planners": ("rollout", "beam")},
+        "planners_decision": {"beats": 2},
+        "planners_paper": {"beats": 50, "speed": 7.0, "orders": ("bottom_to_top", "top_to_bottom"),
+                           "planners": ("dp W=9", "rollout", "beam")},
+        # the front end (issue 11): filter quality, tolerance, matching speed with the camera
+        "vision": {"seeds": 8, "beats": 20, "speed": 7.0, "triggers": (20.0, 40.0, 80.0, 120.0, 170.0, 200.0),
+                   "sigmas": (0.0, 0.5, 1.0, 2.0, 4.0), "tols": (0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 19.0),
+                   "tol_sigmas": (0.5, 1.0, 2.0), "ms_seeds": 32, "ms_beats": 50, "ms_iters": 7,
+                   "ms_bracket": (5.0, 12.0), "ms_strategies": ("FS", "GRS"),
+                   "ms_sensings": ("perfect", "camera", "noisy")},
     },
     # small samples: <= 90 s on 2 cores
     "quick": {
@@ -45,6 +57,15 @@ SIZES: dict[str, dict[str, dict]] = {
         "calibration": {"n_random": 40, "generations": 2, "children": 16, "elite": 8, "beats": 8, "top_k": 2,
                         "rescore_beats": 24, "joint_checked": 8, "max_gain": (64, 2, 16, 8, 4)},
         "figures": {"beats": 16, "ga_beats": 3},
+        "han_oneshot": {"ns": (8,), "instances": 32, "ga_instances": 0, "speed": 150.0, "windows": (5,),
+                        "planners": (), "policies": ("FIFO",)},
+        "planners_decision": {"beats": 1},
+        "planners_paper": {"beats": 2, "speed": 7.0, "orders": ("bottom_to_top",), "planners": ("rollout",),
+                           "policies": ()},
+        "vision": {"seeds": 2, "beats": 10, "speed": 7.0, "triggers": (40.0,), "sigmas": (0.5, 2.0),
+                   "tols": (2.0, 8.0, 16.0), "tol_sigmas": (0.5, 2.0), "ms_seeds": 4, "ms_beats": 50,
+                   "ms_iters": 3, "ms_bracket": (5.0, 12.0), "ms_strategies": ("GRS",),
+                   "ms_sensings": ("perfect", "camera")},
     },
     # the test suite's end-to-end pipeline
     "test": {

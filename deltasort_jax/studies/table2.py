@@ -118,7 +118,8 @@ def run_table2(ctx: Context, *, seed: int = 0, beats: int = 1000, protocol_beats
             samples[s] = {f: v[0] for f, v in res[s].items()}
             planning[s] = (planning_time_per_beat(ctx, s, seed, speed), "")
     if run_ges:
-        ges_res = {s: planner_single_beats(ctx, s, seed, ges_beats, ga_config, speed) for s in ges}
+        ges_res = {s: planner_single_beats(ctx, s, seed, ges_beats,  # other planners: their default config
+                                           ga_config if get_strategy(s).runner == "ga" else None, speed) for s in ges}
         planning.update(planning_time_of_chunks(ges_res))
         for s in ges:
             samples[s] = {"beat_time_s": ges_res[s]["beat_time_s"], "misses": ges_res[s]["misses"],
