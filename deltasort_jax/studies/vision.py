@@ -174,7 +174,8 @@ def matching_speeds(scene: Scene, *, seed: int, seeds: int, beats: int, iters: i
                              "beats": beats, "matching_speed_mm_s": float(speed[i]), "status": str(status[i]),
                              "tolerance_mm_s": (hi - lo) / 2**iters})
     bar.close()
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=["strategy", "policy", "sensing", "seed", "beats", "matching_speed_mm_s",
+                                       "status", "tolerance_mm_s"])
 
 
 def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=None, sizes: dict | None = None,
