@@ -307,16 +307,8 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     if sense is not None:
         return _sensed_outcome(carry, t, j, has & (carry.filled < n_slots), slot_xy, x0, y0, params, sense)
 
-    item_now = jnp.stack([x0[j] - params.belt_speed_mm_s * t, y0[j]])
-    tau = intercept_time(carry.robot_xy, item_now, params)
-    pick_xy = item_now - jnp.stack([params.belt_speed_mm_s * tau, jnp.zeros_like(tau)])
-    t_pick = t + tau
     slot_c = col(slot_xy)
-    d1 = jnp.sqrt(jnp.sum((pick_xy - carry.robot_xy) ** 2, axis=0))
-    d2 = jnp.sqrt(jnp.sum((slot_c - pick_xy) ** 2, axis=0))
-    s1 = bow_path_length(d1, params.h_mm, params.corner_radius_mm)
-    s2 = bow_path_length(d2, params.h_mm, params.corner_radius_mm)
-    t_place = t_pick + params.pick_dwell_s + move_duration(d2, params)
+    pick_xy, t_pick, s1, s2, t_place = _moves(carry.robot_xy, x0[j], y0[j], t, slot_c, params)
     t_free = t_place + params.place_dwell_s
 
     nan = jnp.array(jnp.nan, dtype=x0.dtype)
@@ -343,21 +335,30 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     return new, events
 
 
+def _moves(robot_xy, x0_j, y0_j, t, slot_xy, params: Params):
+    """The two moves of a step that goes for the item at ``(x0_j, y0_j)`` (t = 0
+    position) at ``t`` from ``robot_xy``: where it is met (eq. 9), when, the bow lengths
+    of the pick and place moves, and when the gripper reaches the slot. Trailing plan
+    axes broadcast. Returns ``(pick_xy (2, ...), t_pick, s_pick, s_place, t_place)``."""
+    v = params.belt_speed_mm_s
+    item_now = jnp.stack([x0_j - v * t, y0_j])
+    tau = intercept_time(robot_xy, item_now, params)
+    pick_xy = item_now - jnp.stack([v * tau, jnp.zeros_like(tau)])
+    t_pick = t + tau
+    d1 = jnp.sqrt(jnp.sum((pick_xy - robot_xy) ** 2, axis=0))
+    d2 = jnp.sqrt(jnp.sum((slot_xy - pick_xy) ** 2, axis=0))
+    s1 = bow_path_length(d1, params.h_mm, params.corner_radius_mm)
+    s2 = bow_path_length(d2, params.h_mm, params.corner_radius_mm)
+    t_place = t_pick + params.pick_dwell_s + move_duration(d2, params)
+    return pick_xy, t_pick, s1, s2, t_place
+
+
 def _sensed_outcome(carry: StepCarry, t, j, attempt, slot_xy, x0, y0, params: Params, sense: Sensing):
     """The moves and the outcome of one step of a sensed run (one plan): the robot
     goes for track ``j`` at ``t`` if ``attempt``; it grips the true item only if the
     track's position is within tolerance and the item is still on the belt."""
     nan = jnp.array(jnp.nan, dtype=x0.dtype)
-    v = params.belt_speed_mm_s
-    item_now = jnp.stack([x0[j] - v * t, y0[j]])
-    tau = intercept_time(carry.robot_xy, item_now, params)
-    pick_xy = item_now - jnp.stack([v * tau, jnp.zeros_like(tau)])
-    t_pick = t + tau
-    d1 = jnp.sqrt(jnp.sum((pick_xy - carry.robot_xy) ** 2, axis=0))
-    d2 = jnp.sqrt(jnp.sum((slot_xy - pick_xy) ** 2, axis=0))
-    s1 = bow_path_length(d1, params.h_mm, params.corner_radius_mm)
-    s2 = bow_path_length(d2, params.h_mm, params.corner_radius_mm)
-    t_place = t_pick + params.pick_dwell_s + move_duration(d2, params)
+    pick_xy, t_pick, s1, s2, t_place = _moves(carry.robot_xy, x0[j], y0[j], t, slot_xy, params)
     t_free = t_place + params.place_dwell_s
     it = jnp.maximum(sense.item_of[j], 0)
     gone = carry.taken[it]

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from ...engine.policies import StepView, get_policy, standalone_policies
 from ...engine.simulate import beat_step, beat_tables, initial_carry
 from ...model.motion import entry_time, reachable
+from ..base import Plan
 
 LANES = 16  # the item axis is padded to a multiple of this (as the engine does)
 FAR_MM = 1e9  # x of the padding items (never entered, never candidates)
@@ -340,3 +341,16 @@ def plan_by_decisions(decide, items_xy, params, *, t0, robot_xy, wait: bool, unr
     slots = jnp.asarray(params.slots_mm, params.belt_speed_mm_s.dtype)
     carry, picks = jax.lax.scan(step, carry, slots, unroll=unroll)
     return priority_from_picks(picks, beat.n), picks, carry.t
+
+
+def plan_beat_with(decide, items_xy, params, static, planner_params, *, t0, robot_xy, wait: bool) -> Plan:
+    """A look-ahead planner's ``plan_beat``: :func:`plan_by_decisions` with the rule
+    ``decide(carry, beat, t, cand, done, *, params, static, planner_params, wait)``;
+    ``fitness`` is the planned beat time (s), ``aux["picks"]`` the picks in order."""
+    def rule(carry, beat, t, cand, done):
+        return decide(carry, beat, t, cand, done, params=params, static=static, planner_params=planner_params,
+                      wait=wait)
+
+    priority, picks, t_end = plan_by_decisions(rule, items_xy, params, t0=t0, robot_xy=robot_xy, wait=wait,
+                                               unroll=static.unroll)
+    return Plan(priority=priority, fitness=t_end - jnp.asarray(t0, t_end.dtype), aux={"picks": picks})

@@ -15,8 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ...engine.simulate import first_argmin
-from ..base import Plan
-from .common import base_cost, check_items, plan_by_decisions, ranked, slot_at, visible
+from .common import base_cost, check_items, plan_beat_with, ranked, slot_at, visible
 from .exact import subset_dp
 
 
@@ -39,10 +38,4 @@ def plan_beat(key, items_xy, params, static, planner_params, *, t0, robot_xy, wa
     """``dp`` for one beat (module docstring); ``fitness`` is the planned beat time (s)."""
     check_items("dp", "window", static.window, items_xy.shape[0])
 
-    def rule(carry, beat, t, cand, done):
-        return decide(carry, beat, t, cand, done, params=params, static=static, planner_params=planner_params,
-                      wait=wait)
-
-    priority, picks, t_end = plan_by_decisions(rule, items_xy, params, t0=t0, robot_xy=robot_xy, wait=wait,
-                                               unroll=static.unroll)
-    return Plan(priority=priority, fitness=t_end - jnp.asarray(t0, t_end.dtype), aux={"picks": picks})
+    return plan_beat_with(decide, items_xy, params, static, planner_params, t0=t0, robot_xy=robot_xy, wait=wait)

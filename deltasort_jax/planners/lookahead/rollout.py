@@ -21,8 +21,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..base import Plan
-from .common import base_cost, check_items, engine_step, plan_by_decisions, ranked, slot_at, visible
+from .common import base_cost, check_items, engine_step, plan_beat_with, ranked, slot_at, visible
 
 
 def simulate_base(carry, beat, params, first, base: str, steps: int, wait: bool):
@@ -76,10 +75,4 @@ def plan_beat(key, items_xy, params, static, planner_params, *, t0, robot_xy, wa
     check_items("rollout", "width", static.width, n)
     check_items("rollout", "horizon", static.horizon, n)
 
-    def rule(carry, beat, t, cand, done):
-        return decide(carry, beat, t, cand, done, params=params, static=static, planner_params=planner_params,
-                      wait=wait)
-
-    priority, picks, t_end = plan_by_decisions(rule, items_xy, params, t0=t0, robot_xy=robot_xy, wait=wait,
-                                               unroll=static.unroll)
-    return Plan(priority=priority, fitness=t_end - jnp.asarray(t0, t_end.dtype), aux={"picks": picks})
+    return plan_beat_with(decide, items_xy, params, static, planner_params, t0=t0, robot_xy=robot_xy, wait=wait)
