@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 
 MT_K = 1.0 / math.pi + 0.5  # k of the motion law: v(T/2) = MT_K * a_max * T/2
@@ -288,7 +289,7 @@ def _distance(ax, ay, px, py):
     return jnp.sqrt((ax - px) ** 2 + (ay - py) ** 2)
 
 
-def intercept_time(from_xy, item_xy, params, iterations: int = INTERCEPT_NEWTON_STEPS):
+def intercept_time(from_xy, item_xy, params, iterations: int = INTERCEPT_NEWTON_STEPS, early_exit: bool = False):
     """Solve eq. 9: the move time ``tau`` to meet an item moving at -belt_speed in x.
 
     Args:
@@ -302,6 +303,9 @@ def intercept_time(from_xy, item_xy, params, iterations: int = INTERCEPT_NEWTON_
             largest allowed speed, items near the kinks of T(S(d)) need 5 steps for
             1e-9 s (tests/test_motion.py), so 6 are taken. Fewer steps are only for
             approximations that say so (the smoothed simulator of the lambda study).
+        early_exit: (static) stop once a step changes no lane (a ``lax.while_loop``):
+            tau is then a fixed point of the update, so the remaining steps would return
+            it bit for bit; at a few mm/s two or three steps reach it instead of six.
     Returns:
         tau in s; the pick point is ``item_xy - (belt_speed * tau, 0)``.
     """
@@ -322,10 +326,21 @@ def intercept_time(from_xy, item_xy, params, iterations: int = INTERCEPT_NEWTON_
         )
         return g, dg
 
-    tau, _ = g_and_slope(jnp.zeros_like(ax))
-    for _ in range(iterations):
+    def newton(tau):
         g, dg = g_and_slope(tau)
-        tau = tau - (g - tau) / (dg - 1.0)
+        return tau - (g - tau) / (dg - 1.0)
+
+    tau, _ = g_and_slope(jnp.zeros_like(ax))
+    if early_exit:
+        def body(state):
+            k, tau, _ = state
+            new = newton(tau)
+            return k + 1, new, jnp.any(new != tau)
+
+        state = (jnp.zeros((), jnp.int32), tau, jnp.array(True))
+        return jax.lax.while_loop(lambda st: (st[0] < iterations) & st[2], body, state)[1]
+    for _ in range(iterations):
+        tau = newton(tau)
     return tau
 
 

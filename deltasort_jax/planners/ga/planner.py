@@ -34,15 +34,7 @@ import jax
 import jax.numpy as jnp
 
 from ...engine.simulate import beat_tables, simulate_beat
-from ...model.motion import (
-    INTERCEPT_NEWTON_STEPS,
-    bow_path_length,
-    bow_path_length_slope,
-    contraction_slope,
-    modified_trapezoid_duration,
-    modified_trapezoid_duration_slope,
-    move_duration,
-)
+from ...model.motion import contraction_slope, intercept_time, move_duration
 from ..base import Plan
 from .config import GAParams, GASizes
 from .operators import CROSSOVER_ROWS, inversion_mutation, ranks_of, swap_mutation, tournament
@@ -229,41 +221,6 @@ def pointer_form_exact(params, robot_xy=None, margin_s: float = 1e-3):
     return jnp.all(ok)
 
 
-def _intercept_early_exit(from_x, from_y, ax, ay, params):
-    """:func:`deltasort_jax.model.motion.intercept_time` (same start, update and at most
-    :data:`INTERCEPT_NEWTON_STEPS` Newton steps, written with the same operations),
-    stopping once a step changes no lane: tau is then a fixed point of the update, so
-    the remaining steps would return it bit for bit. At a few mm/s two or three steps
-    reach it instead of six."""
-    v = params.belt_speed_mm_s
-
-    def g_and_slope(tau):
-        x = ax - v * tau
-        d = jnp.sqrt((x - from_x) ** 2 + (ay - from_y) ** 2)
-        s = bow_path_length(d, params.h_mm, params.corner_radius_mm)
-        g = modified_trapezoid_duration(s, params.v_max_mm_s, params.a_max_mm_s2)
-        dd_dtau = jnp.where(d > 0, -v * (x - from_x) / jnp.where(d > 0, d, 1.0), 0.0)
-        dg = (
-            modified_trapezoid_duration_slope(s, params.v_max_mm_s, params.a_max_mm_s2)
-            * bow_path_length_slope(d, params.h_mm, params.corner_radius_mm)
-            * dd_dtau
-        )
-        return g, dg
-
-    def cond(state):
-        k, _, changed = state
-        return (k < INTERCEPT_NEWTON_STEPS) & changed
-
-    def body(state):
-        k, tau, _ = state
-        g, dg = g_and_slope(tau)
-        new = tau - (g - tau) / (dg - 1.0)
-        return k + 1, new, jnp.any(new != tau)
-
-    tau0, _ = g_and_slope(jnp.zeros_like(ax))
-    return jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), tau0, jnp.array(True)))[1]
-
-
 def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, robot_xy=None):
     """:func:`population_fitness` of a single beat (every item inside the workspace at
     ``t0``, no waiting) in O(1) per plan and slot instead of a pass over the items.
@@ -272,7 +229,7 @@ def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, r
     taken if the clock is before its deadline from where the robot stands (row ``i`` of
     :func:`deltasort_jax.engine.simulate.beat_tables`' deadline table, as the engine's
     plan batch), else it is lost and the pointer moves on (a short ``while_loop``);
-    then eq. 9 (:func:`_intercept_early_exit`), the dwells and the move to the slot, in
+    then eq. 9 (:func:`deltasort_jax.model.motion.intercept_time` with ``early_exit``), the dwells and the move to the slot, in
     the engine's operations and order. Valid where :func:`pointer_form_exact` holds
     (:func:`population_fitness` checks it and falls back to the full simulation);
     equal to it bit for bit there (tested).
@@ -315,7 +272,7 @@ def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, r
         ptr, j, _ = jax.lax.while_loop(lambda state: jnp.any(state[2]), skip, (ptr, *look(ptr)))
         has = ptr < n
         ax, ay = x0[j] - v * t, y0[j]
-        tau = _intercept_early_exit(src_xy[0], src_xy[1], ax, ay, params)
+        tau = intercept_time(src_xy, jnp.stack([ax, ay]), params, early_exit=True)
         pick_x = ax - v * tau
         d2 = jnp.sqrt((slot_xy[0] - pick_x) ** 2 + (slot_xy[1] - ay) ** 2)
         t_place = t + tau + params.pick_dwell_s + move_duration(d2, params)
