@@ -142,6 +142,31 @@ def certainly_reachable_x(c: dict, sources, y_lo: float, y_hi: float) -> float:
     return x_min + band * (1.0 + _NEAR_REL) + _NEAR_ABS_MM
 
 
+def check_inputs(layouts, params: Any, policy: str, shape: str):
+    """The baselines' input checks: the policy, the layouts' shape (``(B, N, 2)`` or
+    ``(R, K, N, 2)``: the last axis 2), the slots (N, 2). Returns ``(layouts, slots,
+    scalars_of(params))`` in the layouts' dtype."""
+    if policy not in NUMPY_POLICIES:
+        raise ValueError(f"policy must be one of {NUMPY_POLICIES}, got {policy!r}")
+    layouts = np.asarray(layouts)
+    if layouts.ndim != shape.count(",") + 1 or layouts.shape[-1] != 2:
+        raise ValueError(f"layouts must have shape {shape}, got {layouts.shape}")
+    n = layouts.shape[-2]
+    slots = np.asarray(params.slots_mm, dtype=layouts.dtype)
+    if slots.shape != (n, 2):
+        raise ValueError(f"params.slots_mm must be ({n}, 2) for {n} items per beat, got {slots.shape}")
+    return layouts, slots, scalars_of(params, layouts.dtype)
+
+
+def first_min_lane(cost, cmin, is_min, lanes_down, score, n: int):
+    """Lane of the first least cost of each column (the engine's tie rule): the
+    highest ``n - lane`` among the minima, via in-place buffers (4x cheaper than
+    ``argmin`` along either axis)."""
+    np.equal(cost, cmin, out=is_min)
+    np.multiply(is_min, lanes_down, out=score)
+    return (n - score.max(axis=0)).astype(np.intp)
+
+
 def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -> dict[str, np.ndarray]:
     """Simulate B independent single beats at once.
 
@@ -154,17 +179,9 @@ def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -
         dict with ``beat_time_s`` (B,), ``items`` (B, N) int (the item placed in each
         slot, -1 if it stayed empty) and ``misses`` (B,) int.
     """
-    if policy not in NUMPY_POLICIES:
-        raise ValueError(f"policy must be one of {NUMPY_POLICIES}, got {policy!r}")
-    layouts = np.asarray(layouts)
-    if layouts.ndim != 3 or layouts.shape[2] != 2:
-        raise ValueError(f"layouts must have shape (B, N, 2), got {layouts.shape}")
+    layouts, slots, c = check_inputs(layouts, params, policy, "(B, N, 2)")
     dtype = layouts.dtype
     b, n, _ = layouts.shape
-    slots = np.asarray(params.slots_mm, dtype=dtype)
-    if slots.shape != (n, 2):
-        raise ValueError(f"params.slots_mm must be ({n}, 2) for {n} items per beat, got {slots.shape}")
-    c = scalars_of(params, dtype)
     v, h, r = c["belt_speed_mm_s"], c["h_mm"], c["corner_radius_mm"]
     x_min, x_max = c["x_min_mm"], c["x_max_mm"]
     if b and (layouts[..., 0].max() > x_max or layouts[..., 0].min() <= x_min):
@@ -249,9 +266,7 @@ def simulate_single_beats_numpy(layouts: np.ndarray, params: Any, policy: str) -
             np.add(cost, da, out=cost)
         # the first least cost of each beat: min, then the highest (n - lane) among the minima
         cmin = cost.min(axis=0)
-        np.equal(cost, cmin, out=is_min[:k])
-        np.multiply(is_min[:k], lanes_down[:k], out=score[:k])
-        jc = (n - score[:k].max(axis=0)).astype(np.intp)
+        jc = first_min_lane(cost, cmin, is_min[:k], lanes_down[:k], score[:k], n)
         has = cmin < np.inf
 
         # 3. eq. 9, the two dwells and the carry to the slot

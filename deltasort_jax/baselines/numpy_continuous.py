@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .numpy_batch import NUMPY_POLICIES, certainly_reachable_x, intercept_from, scalars_of
+from .numpy_batch import certainly_reachable_x, check_inputs, first_min_lane, intercept_from
 from .physics import FOUR_MINUS_PI, MoveLaw, move_duration, reachable
 
 
@@ -41,17 +41,9 @@ def simulate_continuous_runs_numpy(layouts: np.ndarray, params: Any, policy: str
         dict with ``beat_time_s`` (R, K), ``t_end_s`` (R, K), ``misses`` (R, K) int and
         ``items`` (R, K, N) int (the item placed in each slot, -1 if it stayed empty).
     """
-    if policy not in NUMPY_POLICIES:
-        raise ValueError(f"policy must be one of {NUMPY_POLICIES}, got {policy!r}")
-    layouts = np.asarray(layouts)
-    if layouts.ndim != 4 or layouts.shape[3] != 2:
-        raise ValueError(f"layouts must have shape (R, K, N, 2), got {layouts.shape}")
+    layouts, slots, c = check_inputs(layouts, params, policy, "(R, K, N, 2)")
     dtype = layouts.dtype
     nr, nk, n, _ = layouts.shape
-    slots = np.asarray(params.slots_mm, dtype=dtype)
-    if slots.shape != (n, 2):
-        raise ValueError(f"params.slots_mm must be ({n}, 2) for {n} items per beat, got {slots.shape}")
-    c = scalars_of(params, dtype)
     v, h, r = c["belt_speed_mm_s"], c["h_mm"], c["corner_radius_mm"]
     x_min, x_max = c["x_min_mm"], c["x_max_mm"]
     if nr and layouts[..., 0].min() <= x_min:
@@ -160,9 +152,7 @@ def simulate_continuous_runs_numpy(layouts: np.ndarray, params: Any, policy: str
                 px, py = px_all, py_all
                 cost[sub], x[sub] = cw, xw
                 cmin = cost.min(axis=0)
-            np.equal(cost, cmin, out=is_min[:kl])
-            np.multiply(is_min[:kl], lanes_down[:kl], out=score[:kl])
-            jc = (n - score[:kl].max(axis=0)).astype(np.intp)
+            jc = first_min_lane(cost, cmin, is_min[:kl], lanes_down[:kl], score[:kl], n)
             has = cmin < np.inf
 
             # 3. eq. 9 from each stream's robot position, the dwells and the carry
