@@ -120,7 +120,7 @@ def _item_outcome(x0, valid, det, tracks, box_item, ev, lost_t_tracks, params: P
     return cause.astype(jnp.int32), lost
 
 
-def _track_errors(x0, y0, tracks):
+def track_errors(x0, y0, tracks):
     """(T,) distance from each valid track to its item's true position, mm (NaN else)."""
     safe = jnp.clip(tracks.item_of, 0, x0.shape[0] - 1)
     err = jnp.hypot(x0.astype(tracks.x0_mm.dtype)[safe] - tracks.x0_mm,
@@ -179,7 +179,7 @@ def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSi
             lambda x0, d, t, bi, ev, lt: _item_outcome(x0, jnp.ones((n,), bool), d, t, bi[None], ev, lt[None],
                                                        params)
         )(layout_xy[..., 0], det, tr, item, jax.tree.map(lambda a: a[:, None], res.events), res.lost_t)
-        errors = jax.vmap(_track_errors)(layout_xy[..., 0], layout_xy[..., 1], tr)
+        errors = jax.vmap(track_errors)(layout_xy[..., 0], layout_xy[..., 1], tr)
         return VisionResult(res, item, cause, lost, _pooled_metrics(metrics, errors), errors)
 
     x0 = layout_xy[..., 0].reshape(-1)
@@ -189,7 +189,7 @@ def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSi
     res = simulate_run_sensed(xy, Sensing(avail, item, grip, valid, slots), k * n, params, policy, "continuous",
                               unroll)
     cause, lost = _item_outcome(x0, jnp.ones((k * n,), bool), det, tr, item, res.events, res.lost_t, params)
-    return VisionResult(res, item, cause, lost, metrics, _track_errors(x0, y0, tr))
+    return VisionResult(res, item, cause, lost, metrics, track_errors(x0, y0, tr))
 
 
 @functools.partial(jax.jit, static_argnames=("sizes", "policy", "mode", "unroll"))

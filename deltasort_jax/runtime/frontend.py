@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..engine.frontend import CAUSES, vision_run
+from ..engine.frontend import CAUSES, track_errors, vision_run
 from ..engine.simulate import PHANTOM, PICK_FAILED, PICKED
 from ..engine.streams import StreamSpec, check_drawn, draw_stream_stats
 from ..engine.vision import (
@@ -201,9 +201,7 @@ def filter_kernel(sizes: VisionSizes) -> Callable:
         det = camera_frames(camera_key, x0, y0, valid, speed, vp, sizes)
         tr = location_filter(det, vp, sizes)
         out = dict(filter_metrics(x0, y0, valid, det, tr))
-        safe = jnp.clip(tr.item_of, 0, x0.shape[0] - 1)
-        err = jnp.hypot(x0[safe] - tr.x0_mm, y0[safe] - tr.y0_mm)
-        out["track_errors_mm"] = jnp.where(tr.valid, err, jnp.nan).astype(jnp.float32)
+        out["track_errors_mm"] = track_errors(x0, y0, tr).astype(jnp.float32)
         return out
 
     fn.__name__ = "filter_kernel"

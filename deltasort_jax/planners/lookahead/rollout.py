@@ -74,5 +74,4 @@ def plan_beat(key, items_xy, params, static, planner_params, *, t0, robot_xy, wa
     n = items_xy.shape[0]
     check_items("rollout", "width", static.width, n)
     check_items("rollout", "horizon", static.horizon, n)
-
     return plan_beat_with(decide, items_xy, params, static, planner_params, t0=t0, robot_xy=robot_xy, wait=wait)
