@@ -390,13 +390,18 @@ def preset_names() -> list[str]:
     return ["paper"] + sorted(p.stem for p in _PRESET_DIR.glob("*.toml") if p.stem != "paper")
 
 
+# a scene file's tables that describe a line of robots, read by deltasort_jax.runtime.line
+# (docs/line.md), not scene parameters
+LINE_TABLES = ("robots", "line")
+
+
 def from_mapping(data: dict[str, Any], base: Scene | None = None) -> Scene:
     """Merge a mapping with the keys of ``scene --json`` into ``base`` and validate."""
     base = base or Scene()
     fields = {f.name: f for f in dataclasses.fields(Scene)}
     changes: dict[str, Any] = {}
     for key, value in data.items():
-        if key in _DERIVED_KEYS:
+        if key in _DERIVED_KEYS or key in LINE_TABLES:
             continue
         if key == "lambda":
             key = "lambda_"

@@ -1,0 +1,467 @@
+"""A sorting line: K robots along one belt, on the one engine (``docs/line.md``).
+
+One robot is the line with K = 1. Robot r sits at ``base_x_mm[r]`` (robot 0 the most
+upstream; items move in -x); its physics is the engine's in its own frame
+(``x_local = x - base_x``), with the scene's parameters: the reachability test, eq. 9's
+interception and the two moves are :mod:`deltasort_jax.model.motion` through
+:func:`deltasort_jax.engine.simulate._moves`, the choice is a registered policy's cost
+(:mod:`deltasort_jax.engine.policies`).
+
+Two scopes (which items a box may take):
+
+* ``beat`` -- beat k of the paper's stream goes to the k-th box opened on the line, by the
+  robot free first (ties: upstream). :func:`simulate_line_beats` is a ``lax.scan`` over the
+  beats whose step is :func:`deltasort_jax.engine.simulate.simulate_beat` of the chosen
+  robot: with K = 1 it is ``simulate_run(..., mode="continuous")`` (the same code path and
+  numbers).
+* ``window`` -- any robot takes any item of its window that the sharing rule gives it.
+  :func:`simulate_line_window` is a ``lax.while_loop`` over decisions: the robot free first
+  decides at its clock over a fixed-size buffer of ``W`` items (the stream sorted by x, the
+  buffer starting at the first item not yet past its window: ``W`` must cover a window,
+  :func:`window_items_needed`; an overflow is flagged, never silent), picks by its policy or
+  waits for the next item to enter.
+
+Everything is pure and written for one stream: ``jax.vmap`` it over streams and speeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model.motion import cross_time, entry_time, move_duration, reachable
+from ..model.scene import Params, Scene, make_params
+from .policies import StepView, get_policy
+from .simulate import BeatResult, _moves, first_argmin, simulate_beat
+
+SCOPES = ("beat", "window")
+SHARING_RULES = ("free", "every_nth", "quota", "lanes", "let_pass", "even_flow")
+# rules whose items may pass to any robot downstream (the others: only the owner)
+_TO_LAST = {"free": True, "every_nth": None, "quota": True, "lanes": False, "let_pass": True,
+            "even_flow": True}
+MAX_ROBOTS = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class LineSpec:
+    """The static part of a line (part of the jit key).
+
+    Fields:
+        robots: K.
+        scope: ``beat`` or ``window``.
+        sharing: one of :data:`SHARING_RULES` (window scope).
+        fallback: ``every_nth``: an item its owner can no longer take passes downstream.
+        policies: one registered policy name per robot.
+        window_items: W, the window scope's item buffer (static; see :func:`window_items_needed`).
+        ahead_items: the ``let_pass`` count buffer (items from robot r + 1's downstream edge to
+            robot r's upstream edge).
+    """
+
+    robots: int = 1
+    scope: str = "beat"
+    sharing: str = "free"
+    fallback: bool = False
+    policies: tuple[str, ...] = ("greedy",)
+    window_items: int = 64
+    ahead_items: int = 64
+
+    def last_taker(self) -> bool:
+        """Whether an item may pass to the last robot (else: only its owner takes it)."""
+        to_last = _TO_LAST[self.sharing]
+        return self.fallback if to_last is None else to_last
+
+
+class LineParams(NamedTuple):
+    """Traced numbers of a line (any may vary per stream under ``vmap``).
+
+    Fields:
+        base_x_mm: (K,) robot r's shift along the belt, mm (decreasing).
+        slots_mm: (K, M, 2) each robot's slots in its own frame, fill order.
+        quota: (K,) ``quota`` shares (sum 1).
+        lanes_y_mm: (max(K - 1, 1),) ``lanes`` boundaries (increasing).
+        box_change_s: () time between boxes.
+        pick_cycle_s: () ``let_pass``'s estimate of one pick cycle, s.
+        owner: (T,) int32 the rule's owner of each item of the x-sorted stream (-1: any
+            robot; :func:`item_owners`, host side, float64); window scope only.
+    """
+
+    base_x_mm: Any
+    slots_mm: Any
+    quota: Any
+    lanes_y_mm: Any
+    box_change_s: Any
+    pick_cycle_s: Any
+    owner: Any = None
+
+
+def default_pick_cycle_s(scene: Scene) -> float:
+    """``let_pass``'s cycle estimate: the moves from the box centre to the item band's centre
+    line at x = 0 and back, plus both dwells (``docs/line.md``)."""
+    params = make_params(scene, dtype=np.float64)
+    bx, by = scene.box_center_xy_mm
+    yc = 0.5 * (scene.belt_y_min_mm + scene.belt_y_max_mm)
+    d = math.hypot(bx, by - yc)
+    move = float(move_duration(jnp.asarray(d, jnp.float32), params))
+    return 2.0 * move + scene.pick_dwell_s + scene.place_dwell_s
+
+
+# ---------------------------------------------------------------------------------
+# beat scope: a scan over beats, each filled by the robot free first
+# ---------------------------------------------------------------------------------
+class LineBeats(NamedTuple):
+    """A beat-scope run: ``result`` as :func:`simulate_run`'s (leading beat axis, positions
+    in the global frame), ``robot`` (B,) the robot that filled each beat, ``t_free`` (K,)
+    when each robot ended."""
+
+    result: BeatResult
+    robot: Any
+    t_free: Any
+
+
+def simulate_line_beats(layout_xy, params: Params, lp: LineParams, spec: LineSpec) -> LineBeats:
+    """The line in beat scope (``docs/line.md#scope-which-items-a-robots-box-may-take``).
+
+    Args:
+        layout_xy: (B, N, 2) the paper's beats, global frame, t = 0.
+        params: :class:`Params` (its ``slots_mm`` is replaced by robot r's).
+        lp: :class:`LineParams`.
+        spec: :class:`LineSpec` (``scope`` beat).
+    Returns:
+        :class:`LineBeats`.
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    layout_xy = jnp.asarray(layout_xy, dtype)
+    k = spec.robots
+    base = jnp.asarray(lp.base_x_mm, dtype)
+    policies = spec.policies
+    distinct = tuple(dict.fromkeys(policies))
+    branch = jnp.asarray([distinct.index(p) for p in policies], jnp.int32)
+
+    def one_beat(carry, xy):
+        t, p = carry
+        r = first_argmin(t)[0]
+        b = base[r]
+        local = xy - jnp.stack([b, jnp.zeros((), dtype)])
+        pr = params._replace(slots_mm=lp.slots_mm[r])
+
+        def run(policy):
+            return lambda: simulate_beat(local, pr, policy, t0=t[r], robot_xy=p[:, r])
+
+        res = (run(distinct[0])() if len(distinct) == 1
+               else jax.lax.switch(branch[r], [run(q) for q in distinct]))
+        shift = jnp.stack([b, jnp.zeros((), dtype)])
+        ev = res.events._replace(pick_xy=res.events.pick_xy + shift, place_xy=res.events.place_xy + shift)
+        t = t.at[r].set(res.t_end_s + lp.box_change_s)
+        p = p.at[:, r].set(res.robot_xy)
+        return (t, p), (res._replace(events=ev, robot_xy=res.robot_xy + shift), r)
+
+    t0 = jnp.zeros((k,), dtype)
+    p0 = jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k))
+    (t, _), (res, robot) = jax.lax.scan(one_beat, (t0, p0), layout_xy)
+    return LineBeats(result=res, robot=robot, t_free=t)
+
+
+# ---------------------------------------------------------------------------------
+# window scope: a loop over decisions
+# ---------------------------------------------------------------------------------
+class LineRun(NamedTuple):
+    """A window-scope run, per item of the x-sorted stream (T,), positions global.
+
+    Fields:
+        robot: (T,) int32 robot that took the item, -1 if lost.
+        box, slot: (T,) int32 its box number (of that robot) and slot, -1 if lost.
+        t_start, t_pick, t_place: (T,) s (NaN if lost).
+        pick_xy, place_xy: (T, 2) mm (NaN if lost).
+        pick_path, place_path: (T,) mm.
+        lost_t: (T,) when the item was lost (inf if taken), s.
+        t_free: (K,) when each robot finished its last pick (its last place dwell end).
+        busy_s: (K,) each robot's busy time (t_start to the end of the place dwell).
+        owner: (T,) int32 the rule's owner of each item (-1: none).
+        steps: () decisions (picks and waits) taken.
+        overflow: () bool, a window held more than ``window_items`` items (the run is
+            not exact; raise W).
+    """
+
+    robot: Any
+    box: Any
+    slot: Any
+    t_start: Any
+    t_pick: Any
+    t_place: Any
+    pick_xy: Any
+    place_xy: Any
+    pick_path: Any
+    place_path: Any
+    lost_t: Any
+    t_free: Any
+    busy_s: Any
+    owner: Any
+    steps: Any
+    overflow: Any
+
+
+class _WCarry(NamedTuple):
+    t: Any          # (K,) when each robot decides next (inf: finished)
+    p: Any          # (2, K) where it is (its own frame)
+    box: Any        # (K,) int32
+    fill: Any       # (K,) int32 slots filled in the current box
+    busy: Any       # (K,)
+    t_end: Any      # (K,) end of its last place dwell
+    rec: LineRun    # per-item records (robot -1: not taken)
+    steps: Any
+    overflow: Any
+
+
+def quota_owners(n: int, quota) -> np.ndarray:
+    """Owners of items 0..n-1 by the largest-deficit counter (``docs/line.md``): item i goes
+    to ``argmax_r q_r (i + 1) - a_r`` (ties: upstream), in float64. (n,) int32."""
+    q = np.asarray(quota, np.float64)
+    a = np.zeros(q.shape, np.float64)
+    out = np.empty(n, np.int32)
+    for i in range(n):  # host side, O(n K), once per stream
+        r = int(np.argmax(q * (i + 1) - a))
+        a[r] += 1.0
+        out[i] = r
+    return out
+
+
+def item_owners(y0, sharing: str, robots: int, quota=None, lanes_y_mm=None) -> np.ndarray:
+    """The rule's owner of every item of an x-sorted stream (-1 where any robot may take
+    it), host side. ``y0`` (..., T) (leading batch axes allowed). (..., T) int32."""
+    y0 = np.asarray(y0, np.float64)
+    n = y0.shape[-1]
+    if sharing == "every_nth":
+        own = np.arange(n, dtype=np.int32) % robots
+    elif sharing == "quota":
+        own = quota_owners(n, quota)
+    elif sharing == "lanes":
+        bounds = np.asarray(lanes_y_mm if lanes_y_mm is not None else [], np.float64)[: robots - 1]
+        return np.searchsorted(bounds, y0, side="right").astype(np.int32)
+    else:
+        own = np.full(n, -1, np.int32)
+    return np.broadcast_to(own, y0.shape).copy()
+
+
+def _last_robot(owner, spec: LineSpec):
+    """The most downstream robot that may take each item."""
+    if spec.last_taker():
+        return jnp.full_like(owner, spec.robots - 1)
+    return owner
+
+
+def _gaps(x, untaken, length):
+    """Each buffer item's gaps to its previous and next untaken neighbour in x (``length``
+    where there is none). x ascending."""
+    w = x.shape[0]
+    pos = jnp.arange(w)
+    prev = jax.lax.cummax(jnp.where(untaken, pos, -1))
+    prev = jnp.concatenate([jnp.full((1,), -1, prev.dtype), prev[:-1]])
+    nxt = jax.lax.cummin(jnp.where(untaken, pos, w), reverse=True)
+    nxt = jnp.concatenate([nxt[1:], jnp.full((1,), w, nxt.dtype)])
+    g_prev = jnp.where(prev >= 0, x - x[jnp.maximum(prev, 0)], length)
+    g_next = jnp.where(nxt < w, x[jnp.minimum(nxt, w - 1)] - x, length)
+    return g_prev, g_next
+
+
+def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpec,
+                         max_steps: int | None = None) -> LineRun:
+    """The line in window scope (``docs/line.md#the-window-scope-decision-by-decision``).
+
+    Args:
+        items_xy: (T, 2) the stream, global frame at t = 0, sorted by x ascending.
+        params: :class:`Params` (belt speed, motion law, workspace in a robot's own frame).
+        lp: :class:`LineParams`.
+        spec: :class:`LineSpec` (``scope`` window; ``window_items`` W >= the items a window
+            can hold, else ``overflow``).
+        max_steps: bound on decisions (default 4 T + 4 K + 16; reaching it sets ``overflow``).
+    Returns:
+        :class:`LineRun`.
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    items_xy = jnp.asarray(items_xy, dtype)
+    n = items_xy.shape[0]
+    k = spec.robots
+    w = min(spec.window_items, n)
+    wa = min(spec.ahead_items, n)
+    x0, y0 = items_xy[:, 0], items_xy[:, 1]
+    v = params.belt_speed_mm_s
+    base = jnp.asarray(lp.base_x_mm, dtype)
+    inf = jnp.array(jnp.inf, dtype)
+    nan = jnp.array(jnp.nan, dtype)
+    owner = (jnp.full((n,), -1, jnp.int32) if lp.owner is None else jnp.asarray(lp.owner, jnp.int32))
+    m_slots = lp.slots_mm.shape[1]
+    window_len = params.x_max_mm - params.x_min_mm
+    distinct = tuple(dict.fromkeys(spec.policies))
+    pol_of = jnp.asarray([distinct.index(p) for p in spec.policies], jnp.int32)
+    max_steps = 4 * n + 4 * k + 16 if max_steps is None else max_steps
+
+    def allowed(r, idx):
+        if spec.sharing in ("free", "let_pass", "even_flow"):
+            return jnp.ones(idx.shape, bool)
+        o = owner[idx]
+        if spec.sharing == "lanes" or (spec.sharing == "every_nth" and not spec.fallback):
+            return o == r
+        return o <= r  # every_nth with fallback, quota (missed-part feedback)
+
+    def first_beyond(b, t):
+        # first item index not yet past x_min + b at t
+        return jnp.searchsorted(x0, params.x_min_mm + b + v * t, side="right").astype(jnp.int32)
+
+    def body(c: _WCarry) -> _WCarry:
+        r, t = first_argmin(c.t)
+        b = base[r]
+        lo = first_beyond(b, t)
+        idx = lo + jnp.arange(w, dtype=jnp.int32)
+        valid = idx < n
+        ic = jnp.minimum(idx, n - 1)
+        xl = x0[ic] - b
+        y = y0[ic]
+        taken = c.rec.robot[ic] >= 0
+        entry = entry_time(xl, params)
+        entered = t >= entry
+        pr = c.p[:, r]
+        x_now = xl - v * t
+        ok = valid & ~taken & allowed(r, ic)
+        reach = reachable(pr, x_now, y, params)
+        cand = ok & entered & reach
+        # the first item beyond the buffer must not have entered (else W is too small)
+        nxt_i = lo + w
+        nxt_entry = jnp.where(nxt_i < n, entry_time(x0[jnp.minimum(nxt_i, n - 1)] - b, params), inf)
+        overflow = c.overflow | (nxt_entry <= t)
+
+        if spec.sharing == "let_pass" and k > 1:
+            rn = jnp.minimum(r + 1, k - 1)
+            bn = base[rn]
+            lo_n = first_beyond(bn, t)
+            ja = lo_n + jnp.arange(wa, dtype=jnp.int32)
+            untaken_a = (ja < n) & (c.rec.robot[jnp.minimum(ja, n - 1)] < 0)
+            ahead_cum = jnp.cumsum(untaken_a.astype(jnp.int32))  # untaken in [lo_n, ja]
+            pos = idx - lo_n  # position of each buffer item in the ahead buffer
+            ahead = jnp.where(pos > 0, ahead_cum[jnp.clip(pos - 1, 0, wa - 1)], 0)
+            overflow = overflow | jnp.any(cand & (pos > wa))
+            leave = (x0[ic] - (params.x_min_mm + bn)) / jnp.where(v > 0, v, 1.0)
+            cap = jnp.floor((leave - jnp.maximum(t, c.t[rn])) / lp.pick_cycle_s)
+            left = (r < k - 1) & (ahead.astype(dtype) < cap)
+            cand = cand & ~left
+
+        slot = lp.slots_mm[r, jnp.minimum(c.fill[r], m_slots - 1)]
+        view = StepView(x_mm=x_now, y_mm=y, robot_xy_mm=pr, slot_xy_mm=slot, priority=ic)
+
+        def cost_of(name):
+            pol = get_policy(name)
+            cst = pol.cost_fn(view, params)
+            return cst.astype(dtype) if not pol.indexed else (cst // w).astype(dtype)
+
+        costs = [cost_of(q) for q in distinct]
+        cost = costs[0]
+        for i in range(1, len(distinct)):
+            cost = jnp.where(pol_of[r] == i, costs[i], cost)
+        if spec.sharing == "even_flow" and k > 1:
+            g_prev, g_next = _gaps(x0[ic], valid & ~taken, window_len)
+            flow = 2.0 * g_prev * g_next
+            fmin = jnp.min(jnp.where(cand, flow, inf))
+            cand = jnp.where(r < k - 1, cand & (flow == fmin), cand)
+        j, cmin = first_argmin(jnp.where(cand, cost, inf))
+        has = cand[j]
+        item = ic[j]
+        pick_xy, t_pick, s1, s2, t_place = _moves(pr, xl[j], y[j], t, slot, params)
+        t_done = t_place + params.place_dwell_s
+        # no candidate: wait for the next item (not taken, rule permitting) to enter
+        later = ok & (entry > t)
+        t_next = jnp.minimum(jnp.min(jnp.where(later, entry, inf)), nxt_entry)
+        full = c.fill[r] + 1 >= m_slots
+        t_new = jnp.where(has, t_done + jnp.where(full, lp.box_change_s, 0.0), t_next)
+        shift = jnp.stack([b, jnp.zeros((), dtype)])
+        rec = c.rec
+        at = jnp.where(has, item, n)  # n: out of range, dropped
+        rec = rec._replace(
+            robot=rec.robot.at[at].set(r, mode="drop"),
+            box=rec.box.at[at].set(c.box[r], mode="drop"),
+            slot=rec.slot.at[at].set(c.fill[r], mode="drop"),
+            t_start=rec.t_start.at[at].set(t, mode="drop"),
+            t_pick=rec.t_pick.at[at].set(t_pick, mode="drop"),
+            t_place=rec.t_place.at[at].set(t_place, mode="drop"),
+            pick_xy=rec.pick_xy.at[at].set(pick_xy + shift, mode="drop"),
+            place_xy=rec.place_xy.at[at].set(slot + shift, mode="drop"),
+            pick_path=rec.pick_path.at[at].set(s1, mode="drop"),
+            place_path=rec.place_path.at[at].set(s2, mode="drop"),
+        )
+        return _WCarry(
+            t=c.t.at[r].set(t_new),
+            p=c.p.at[:, r].set(jnp.where(has, slot, pr)),
+            box=c.box.at[r].add(jnp.where(has & full, 1, 0)),
+            fill=c.fill.at[r].set(jnp.where(has, jnp.where(full, 0, c.fill[r] + 1), c.fill[r])),
+            busy=c.busy.at[r].add(jnp.where(has, t_done - t, 0.0)),
+            t_end=c.t_end.at[r].set(jnp.where(has, t_done, c.t_end[r])),
+            rec=rec,
+            steps=c.steps + 1,
+            overflow=overflow,
+        )
+
+    def cond(c: _WCarry):
+        return jnp.isfinite(jnp.min(c.t)) & (c.steps < max_steps)
+
+    full_nan = jnp.full((n,), nan)
+    rec0 = LineRun(
+        robot=jnp.full((n,), -1, jnp.int32), box=jnp.full((n,), -1, jnp.int32),
+        slot=jnp.full((n,), -1, jnp.int32), t_start=full_nan, t_pick=full_nan, t_place=full_nan,
+        pick_xy=jnp.full((n, 2), nan), place_xy=jnp.full((n, 2), nan), pick_path=full_nan,
+        place_path=full_nan, lost_t=None, t_free=None, busy_s=None, owner=None, steps=None,
+        overflow=None,
+    )
+    c0 = _WCarry(
+        t=jnp.zeros((k,), dtype),
+        p=jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k)),
+        box=jnp.zeros((k,), jnp.int32), fill=jnp.zeros((k,), jnp.int32), busy=jnp.zeros((k,), dtype),
+        t_end=jnp.zeros((k,), dtype), rec=rec0, steps=jnp.zeros((), jnp.int32),
+        overflow=jnp.zeros((), bool),
+    )
+    c = jax.lax.while_loop(cond, body, c0)
+    last = _last_robot(owner, spec)
+    lost = c.rec.robot < 0
+    cross = cross_time(x0 - base[last], params)
+    return c.rec._replace(
+        lost_t=jnp.where(lost, cross, inf),
+        t_free=c.t_end,
+        busy_s=c.busy,
+        owner=owner,
+        steps=c.steps,
+        overflow=c.overflow | (c.steps >= max_steps),
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("spec",))
+def simulate_line_window_jit(items_xy, params, lp, *, spec):
+    """Jitted :func:`simulate_line_window` (spec static)."""
+    return simulate_line_window(items_xy, params, lp, spec)
+
+
+@functools.partial(jax.jit, static_argnames=("spec",))
+def simulate_line_beats_jit(layout_xy, params, lp, *, spec):
+    """Jitted :func:`simulate_line_beats` (spec static)."""
+    return simulate_line_beats(layout_xy, params, lp, spec)
+
+
+def window_items_needed(x0_sorted: np.ndarray, length_mm: float) -> int:
+    """The most items of a sorted stream within any ``length_mm`` of belt (closed at both
+    ends): what the window scope's buffer must hold. Host side, exact."""
+    x = np.asarray(x0_sorted, np.float64)
+    if x.size == 0:
+        return 0
+    ends = np.searchsorted(x, x + length_mm, side="right")
+    return int(np.max(ends - np.arange(x.size)))
+
+
+def buffer_ladder(needed: int, minimum: int = 32) -> int:
+    """The static buffer size for ``needed`` items: the next of 32, 48, 64, 96, 128, ...
+    (a short ladder so that different streams share compiled programs)."""
+    size = minimum
+    while size < needed:
+        size = size + size // 2 if (size & (size - 1)) == 0 else (size // 3) * 4
+    return size

@@ -1,0 +1,455 @@
+"""Running a line of robots (``docs/line.md``): the validated configuration, batched runs
+through :func:`deltasort_jax.runtime.parallel.batch_apply`, summaries, the event log and the
+line's matching speed.
+
+The physics and the decisions are :mod:`deltasort_jax.engine.line`'s; this module turns a
+:class:`LineConfig` and a batch of streams into its inputs (the window scope's x-sorted
+items, the rule's owners, the static buffer sizes) and its outputs into numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import tomllib
+
+from ..engine.events import EVENT_COLUMNS, events_frame
+from ..engine.line import (
+    MAX_ROBOTS,
+    SCOPES,
+    SHARING_RULES,
+    LineParams,
+    LineSpec,
+    buffer_ladder,
+    default_pick_cycle_s,
+    item_owners,
+    simulate_line_beats,
+    simulate_line_window,
+    window_items_needed,
+)
+from ..engine.policies import check_policy, standalone_policies
+from ..model.scene import Scene, check_order, make_params
+from .parallel import batch_apply
+
+LINE_COLUMNS = (*EVENT_COLUMNS[:2], "robot", *EVENT_COLUMNS[2:])
+
+
+@dataclasses.dataclass(frozen=True)
+class LineConfig:
+    """A line of K robots (host side, validated by :func:`make_line`).
+
+    Fields:
+        robots: K >= 1.
+        base_x_mm: (K,) robot r's shift along the belt (robot 0 most upstream: decreasing).
+        sharing: one of :data:`deltasort_jax.engine.line.SHARING_RULES`.
+        fallback: ``every_nth``: an item its owner can no longer take passes downstream.
+        quota: ``quota`` shares (K, summing to 1).
+        lanes_y_mm: ``lanes`` boundaries (K - 1, increasing, inside the item band).
+        scope: ``beat`` or ``window``.
+        policies, orders: per robot.
+        box_change_s: time between boxes, s.
+        pick_cycle_s: ``let_pass``'s cycle estimate (None: the scene's default).
+        allow_overlap: windows may overlap (a taken item is gone for the others).
+    """
+
+    robots: int = 1
+    base_x_mm: tuple[float, ...] = (0.0,)
+    sharing: str = "free"
+    fallback: bool = False
+    quota: tuple[float, ...] | None = None
+    lanes_y_mm: tuple[float, ...] | None = None
+    scope: str = "beat"
+    policies: tuple[str, ...] = ("greedy",)
+    orders: tuple[str, ...] = ("bottom_to_top",)
+    box_change_s: float = 0.0
+    pick_cycle_s: float | None = None
+    allow_overlap: bool = False
+
+    @property
+    def sharing_applies(self) -> bool:
+        """Sharing rules act in the window scope only (a beat belongs to one box)."""
+        return self.scope == "window"
+
+    def label(self) -> str:
+        rule = self.sharing + ("+fallback" if self.fallback and self.sharing == "every_nth" else "")
+        return f"K={self.robots} {self.scope}" + (f" {rule}" if self.sharing_applies else "")
+
+
+def _floats(name: str, values, n: int | None = None) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a list of numbers, got {values!r}") from exc
+    if n is not None and len(out) != n:
+        raise ValueError(f"{name} must have {n} entries (one per robot{' boundary' if 'lanes' in name else ''}), "
+                         f"got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be finite numbers, got {values!r}")
+    return out
+
+
+def make_line(scene: Scene, robots: int = 1, *, spacing_mm: float | None = None, base_x_mm=None,
+              sharing: str = "free", fallback: bool = False, quota=None, lanes_y_mm=None,
+              scope: str | None = None, policy: str = "greedy", order: str = "bottom_to_top",
+              policies=None, orders=None, box_change_s: float = 0.0, pick_cycle_s: float | None = None,
+              allow_overlap: bool = False, stream_kind: str = "paper") -> LineConfig:
+    """A validated :class:`LineConfig` (every error names the flag and the allowed range).
+
+    Robot r sits at ``base_x_mm[r]``, or at ``-r * spacing_mm`` (default spacing: the
+    workspace length ``x_max - x_min``). ``scope`` defaults to ``beat`` for the paper
+    stream and ``window`` for the others.
+    """
+    if isinstance(robots, bool) or not isinstance(robots, (int, np.integer)) or not 1 <= robots <= MAX_ROBOTS:
+        raise ValueError(f"--robots must be an integer in [1, {MAX_ROBOTS}], got {robots!r}")
+    robots = int(robots)
+    length = scene.x_max_mm - scene.x_min_mm
+    if base_x_mm is None:
+        d = length if spacing_mm is None else float(spacing_mm)
+        if not math.isfinite(d) or d <= 0:
+            raise ValueError(f"--spacing-mm must be a positive number, got {spacing_mm!r}")
+        base = tuple(-r * d for r in range(robots))
+    else:
+        base = _floats("base_x_mm", base_x_mm, robots)
+    gaps = [base[r] - base[r + 1] for r in range(robots - 1)]
+    if any(g <= 0 for g in gaps):
+        raise ValueError(f"base_x_mm must decrease from robot 0 (most upstream) downstream, got {list(base)}")
+    if not allow_overlap and any(g < length - 1e-9 for g in gaps):
+        raise ValueError(f"--spacing-mm (robot spacing {min(gaps):g} mm) must be >= the workspace length "
+                         f"{length:g} mm (x_max_mm - x_min_mm) unless the scene's [line] allow_overlap = true")
+    if sharing not in SHARING_RULES:
+        raise ValueError(f"--sharing must be one of {', '.join(SHARING_RULES)}, got {sharing!r}")
+    if scope is None:
+        scope = "beat" if stream_kind == "paper" else "window"
+    if scope not in SCOPES:
+        raise ValueError(f"--scope must be one of {', '.join(SCOPES)}, got {scope!r}")
+    q = None
+    if sharing == "quota":
+        if quota is None:
+            raise ValueError(f"--sharing quota needs --quota with {robots} shares summing to 1")
+        q = _floats("--quota", quota, robots)
+        if any(v < 0 for v in q):
+            raise ValueError(f"--quota shares must be >= 0, got {list(q)}")
+        if abs(sum(q) - 1.0) > 1e-6:
+            raise ValueError(f"--quota shares must sum to 1 (within 1e-6), got {sum(q):.9g}")
+    elif quota is not None:
+        raise ValueError(f"--quota applies to --sharing quota only, got --sharing {sharing}")
+    lanes = None
+    if sharing == "lanes":
+        if lanes_y_mm is None:
+            raise ValueError(f"--sharing lanes needs --lanes-y-mm with {robots - 1} increasing boundaries")
+        lanes = _floats("--lanes-y-mm", lanes_y_mm, robots - 1)
+        if any(b >= a_next for b, a_next in zip(lanes, lanes[1:], strict=False)):
+            raise ValueError(f"--lanes-y-mm must be strictly increasing (lanes may not overlap), got {list(lanes)}")
+        lo, hi = scene.belt_y_min_mm, scene.belt_y_max_mm
+        if lanes and (lanes[0] <= lo or lanes[-1] >= hi):
+            raise ValueError(f"--lanes-y-mm must lie inside the item band ({lo:g}, {hi:g}) mm, or a lane would be "
+                             f"empty and part of the band uncovered, got {list(lanes)}")
+    elif lanes_y_mm is not None:
+        raise ValueError(f"--lanes-y-mm applies to --sharing lanes only, got --sharing {sharing}")
+    pols = tuple(policies) if policies is not None else (policy,) * robots
+    ords = tuple(orders) if orders is not None else (order,) * robots
+    if len(pols) != robots or len(ords) != robots:
+        raise ValueError(f"[[robots]] must have {robots} entries (one per robot), got {len(pols)}")
+    for p in pols:
+        check_policy(p, line_policies())
+    for o in ords:
+        check_order(o)
+    if not math.isfinite(box_change_s) or box_change_s < 0:
+        raise ValueError(f"box_change_s must be >= 0, got {box_change_s!r}")
+    if pick_cycle_s is not None and (not math.isfinite(pick_cycle_s) or pick_cycle_s <= 0):
+        raise ValueError(f"pick_cycle_s must be > 0, got {pick_cycle_s!r}")
+    return LineConfig(robots=robots, base_x_mm=base, sharing=sharing, fallback=bool(fallback), quota=q,
+                      lanes_y_mm=lanes, scope=scope, policies=pols, orders=ords, box_change_s=float(box_change_s),
+                      pick_cycle_s=pick_cycle_s, allow_overlap=bool(allow_overlap))
+
+
+def line_policies() -> tuple[str, ...]:
+    """Policies a robot of a line may use: the registered step policies that need no plan."""
+    return standalone_policies()
+
+
+def line_tables(path: str | Path | None) -> dict[str, Any]:
+    """The ``[[robots]]`` and ``[line]`` tables of a scene TOML file as :func:`make_line`
+    keywords (empty for a preset or no file)."""
+    if path is None or not Path(path).is_file():
+        return {}
+    with open(path, "rb") as fh:
+        data = tomllib.load(fh)
+    out: dict[str, Any] = {}
+    line = data.get("line", {})
+    if not isinstance(line, dict):
+        raise ValueError(f"scene file {path}: [line] must be a table")
+    known = {"sharing", "fallback", "quota", "lanes_y_mm", "scope", "box_change_s", "pick_cycle_s",
+             "allow_overlap", "spacing_mm"}
+    for key, value in line.items():
+        if key not in known:
+            raise ValueError(f"scene file {path}: unknown [line] key {key!r} (allowed: {', '.join(sorted(known))})")
+        out[key] = value
+    robots = data.get("robots")
+    if robots is not None:
+        if not isinstance(robots, list) or not robots or not all(isinstance(r, dict) for r in robots):
+            raise ValueError(f"scene file {path}: [[robots]] must be an array of tables")
+        for r in robots:
+            bad = set(r) - {"base_x_mm", "order", "policy"}
+            if bad:
+                raise ValueError(f"scene file {path}: unknown [[robots]] key {sorted(bad)[0]!r} "
+                                 "(allowed: base_x_mm, order, policy)")
+        out["robots"] = len(robots)
+        if all("base_x_mm" in r for r in robots):
+            out["base_x_mm"] = [r["base_x_mm"] for r in robots]
+        elif any("base_x_mm" in r for r in robots):
+            raise ValueError(f"scene file {path}: give base_x_mm for every robot of [[robots]] or for none")
+        out["policies_default"] = [r.get("policy") for r in robots]
+        out["orders_default"] = [r.get("order") for r in robots]
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# inputs
+# ---------------------------------------------------------------------------------
+def _slots(scene: Scene, cfg: LineConfig, dtype) -> np.ndarray:
+    return np.stack([np.asarray(make_params(scene, o, dtype=np.float64).slots_mm, dtype) for o in cfg.orders])
+
+
+def line_params(scene: Scene, cfg: LineConfig, owner=None, dtype=np.float32) -> LineParams:
+    """Traced :class:`LineParams` of a configuration (``owner`` (T,) or (B, T) for the window scope)."""
+    k = cfg.robots
+    cycle = default_pick_cycle_s(scene) if cfg.pick_cycle_s is None else cfg.pick_cycle_s
+    lanes = list(cfg.lanes_y_mm or ()) + [0.0] * max(1 - len(cfg.lanes_y_mm or ()), 0)
+    return LineParams(
+        base_x_mm=np.asarray(cfg.base_x_mm, dtype), slots_mm=_slots(scene, cfg, dtype),
+        quota=np.asarray(cfg.quota if cfg.quota is not None else [1.0 / k] * k, dtype),
+        lanes_y_mm=np.asarray(lanes, dtype), box_change_s=np.asarray(cfg.box_change_s, dtype),
+        pick_cycle_s=np.asarray(cycle, dtype), owner=owner)
+
+
+def sorted_stream(layouts) -> tuple[np.ndarray, np.ndarray]:
+    """Flatten (B, nb, N, 2) layouts to x-sorted streams (B, T, 2) and the permutation
+    (B, T) from sorted position to the layout's item id ``beat * N + j``."""
+    lay = np.asarray(layouts)
+    b = lay.shape[0]
+    flat = lay.reshape(b, -1, 2)
+    perm = np.argsort(flat[..., 0], axis=1, kind="stable")
+    return np.take_along_axis(flat, perm[..., None], axis=1), perm.astype(np.int32)
+
+
+def line_spec(scene: Scene, cfg: LineConfig, items_sorted=None) -> LineSpec:
+    """The static :class:`LineSpec`; window buffer sizes from the streams (B, T, 2), on a
+    short ladder so that streams of a similar density share one program."""
+    w = wa = 32
+    if cfg.scope == "window" and items_sorted is not None:
+        length = scene.x_max_mm - scene.x_min_mm
+        xs = np.asarray(items_sorted)[..., 0]
+        need = max(window_items_needed(x, length) for x in xs)
+        w = buffer_ladder(need + 1)
+        if cfg.sharing == "let_pass" and cfg.robots > 1:
+            span = max(cfg.base_x_mm[r] - cfg.base_x_mm[r + 1] for r in range(cfg.robots - 1)) + length
+            wa = buffer_ladder(max(window_items_needed(x, span) for x in xs) + 1)
+    return LineSpec(robots=cfg.robots, scope=cfg.scope, sharing=cfg.sharing, fallback=cfg.fallback,
+                    policies=cfg.policies, window_items=w, ahead_items=wa)
+
+
+# ---------------------------------------------------------------------------------
+# batched runs: summaries
+# ---------------------------------------------------------------------------------
+@functools.cache
+def _summary_kernel(spec: LineSpec) -> Callable:
+    k = spec.robots
+
+    def beats_fn(layout, v, params, lp):
+        res = simulate_line_beats(layout, params._replace(belt_speed_mm_s=v), lp, spec)
+        r = res.result
+        filled = (r.events.item >= 0).sum(axis=1)
+        busy = jnp.nansum(r.events.t_place + params.place_dwell_s - r.events.t_start, axis=1)
+        onehot = res.robot[:, None] == jnp.arange(k)
+        lost = jnp.where(jnp.isfinite(r.lost_t), r.lost_t, 0.0)
+        return {"picked_per_robot": (onehot * filled[:, None]).sum(0), "busy_s": (onehot * busy[:, None]).sum(0),
+                "missed": r.misses.sum(), "total_time_s": jnp.maximum(r.t_end_s.max(), lost.max()),
+                "overflow": jnp.zeros((), bool)}
+
+    def window_fn(items, owner, v, params, lp):
+        res = simulate_line_window(items, params._replace(belt_speed_mm_s=v), lp._replace(owner=owner), spec)
+        onehot = res.robot[:, None] == jnp.arange(k)
+        lost = jnp.isfinite(res.lost_t)
+        return {"picked_per_robot": onehot.sum(0), "busy_s": res.busy_s, "missed": lost.sum(),
+                "total_time_s": jnp.maximum(res.t_free.max(), jnp.where(lost, res.lost_t, 0.0).max()),
+                "overflow": res.overflow}
+
+    return beats_fn if spec.scope == "beat" else window_fn
+
+
+def run_line_batch(scene: Scene, cfg: LineConfig, layouts, speeds, *, lam: float | None = None,
+                   chunk: int = 64, devices: int | None = None, progress=None, dtype=np.float32) -> dict:
+    """Run B streams (``layouts`` (B, nb, N, 2), global frame) at ``speeds`` (B,) mm/s.
+
+    Returns:
+        numpy arrays: ``picked_per_robot`` (B, K), ``busy_s`` (B, K), ``missed`` (B,),
+        ``total_time_s`` (B,), ``utilisation`` (B, K), ``items`` (B,).
+    Raises:
+        RuntimeError: a window buffer overflowed (never silent; cannot happen with the
+            buffer sized from the streams).
+    """
+    layouts = np.asarray(layouts, dtype)
+    b = layouts.shape[0]
+    speeds = np.broadcast_to(np.asarray(speeds, dtype), (b,)).copy()
+    params = make_params(scene, cfg.orders[0], float(speeds[0]) if b else None, lam, dtype=dtype)
+    if cfg.scope == "beat":
+        spec = line_spec(scene, cfg)
+        out = batch_apply(_summary_kernel(spec), (layouts, speeds), (params, line_params(scene, cfg, None, dtype)),
+                          chunk_size=chunk, devices=devices, progress=progress)
+    else:
+        items, _ = sorted_stream(layouts)
+        owner = item_owners(items[..., 1], cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
+        spec = line_spec(scene, cfg, items)
+        out = batch_apply(_summary_kernel(spec), (items, owner, speeds), (params, line_params(scene, cfg, None, dtype)),
+                          chunk_size=chunk, devices=devices, progress=progress)
+    if np.any(out["overflow"]):
+        raise RuntimeError("a line window held more items than its buffer (raise LineSpec.window_items)")
+    out = {k: np.asarray(v) for k, v in out.items() if k != "overflow"}
+    out["items"] = np.full(b, layouts.shape[1] * layouts.shape[2])
+    total = np.where(out["total_time_s"] > 0, out["total_time_s"], np.nan)
+    out["utilisation"] = out["busy_s"] / total[:, None]
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# one run: events and the JSON summary
+# ---------------------------------------------------------------------------------
+@functools.cache
+def _one_beats(spec: LineSpec):
+    return jax.jit(lambda layout, params, lp: simulate_line_beats(layout, params, lp, spec))
+
+
+@functools.cache
+def _one_window(spec: LineSpec):
+    return jax.jit(lambda items, params, lp: simulate_line_window(items, params, lp, spec))
+
+
+def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam: float | None = None,
+                    dtype=np.float32) -> pd.DataFrame:
+    """The event log of one stream (``layout`` (nb, N, 2)): INTERFACES.md section 3 plus
+    ``robot``; ``beat`` is the robot's box number; global frame; rows in time order (beat
+    scope: box after box in the order they were opened, as ``simulate --mode continuous``)."""
+    layout = np.asarray(layout, dtype)
+    params = make_params(scene, cfg.orders[0], speed, lam, dtype=dtype)
+    names = {r: (cfg.policies[r], cfg.orders[r]) for r in range(cfg.robots)}
+    if cfg.scope == "beat":
+        spec = line_spec(scene, cfg)
+        res = jax.tree_util.tree_map(np.asarray, _one_beats(spec)(layout, params, line_params(scene, cfg, None, dtype)))
+        df = events_frame(res.result, cfg.policies[0], cfg.orders[0])
+        robot_of_beat = np.asarray(res.robot)
+        df["robot"] = robot_of_beat[df["beat"].to_numpy()]
+        box_no = np.zeros(len(robot_of_beat), np.int64)
+        seen = np.zeros(cfg.robots, np.int64)
+        for i, r in enumerate(robot_of_beat):  # host side: the box number of each beat for its robot
+            box_no[i] = seen[r]
+            seen[r] += 1
+        df["beat"] = box_no[df["beat"].to_numpy()]
+    else:
+        items, perm = sorted_stream(layout[None])
+        owner = item_owners(items[0, :, 1], cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
+        spec = line_spec(scene, cfg, items)
+        res = jax.tree_util.tree_map(np.asarray, _one_window(spec)(items[0], params,
+                                                                    line_params(scene, cfg, owner, dtype)))
+        if bool(res.overflow):
+            raise RuntimeError("a line window held more items than its buffer")
+        restricted = cfg.sharing == "lanes" or (cfg.sharing == "every_nth" and not cfg.fallback)
+        last = np.asarray(res.owner) if restricted else np.full(len(perm[0]), cfg.robots - 1)
+        df = window_events_frame(res, perm[0], last)
+    df["policy"] = [names[r][0] for r in df["robot"]]
+    df["order"] = [names[r][1] for r in df["robot"]]
+    return df.reindex(columns=list(LINE_COLUMNS)).reset_index(drop=True)
+
+
+def window_events_frame(res, perm, last_robot) -> pd.DataFrame:
+    """Event rows of a window-scope run (per item records, :class:`LineRun`), in time order
+    (the decision time ``t_start_s`` of picks and the loss time of misses; ties by robot).
+    ``perm`` (T,) maps sorted positions to item ids, ``last_robot`` (T,) is the robot whose
+    window a lost item left last (the ``robot`` of its missed row)."""
+    robot = np.asarray(res.robot)
+    got = robot >= 0
+    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    picked = pd.DataFrame({
+        "beat": np.asarray(res.box)[got], "slot": np.asarray(res.slot)[got], "robot": robot[got],
+        "item": perm[got], "status": "picked", "t_start_s": f64(res.t_start)[got], "t_pick_s": f64(res.t_pick)[got],
+        "pick_x_mm": f64(res.pick_xy)[got, 0], "pick_y_mm": f64(res.pick_xy)[got, 1],
+        "t_place_s": f64(res.t_place)[got], "place_x_mm": f64(res.place_xy)[got, 0],
+        "place_y_mm": f64(res.place_xy)[got, 1], "pick_path_mm": f64(res.pick_path)[got],
+        "place_path_mm": f64(res.place_path)[got], "_key": f64(res.t_start)[got],
+    })
+    lost = ~got
+    last = np.asarray(last_robot)[lost]
+    missed = pd.DataFrame({
+        "beat": pd.array([pd.NA] * int(lost.sum()), dtype="Int64"),
+        "slot": pd.array([pd.NA] * int(lost.sum()), dtype="Int64"),
+        "robot": last, "item": perm[lost], "status": "missed",
+        "t_pick_s": f64(res.lost_t)[lost], "cause": "passed", "_key": f64(res.lost_t)[lost],
+    })
+    frames = [f for f in (picked, missed) if len(f)]
+    df = pd.concat(frames, ignore_index=True) if frames else picked
+    for col in ("beat", "slot"):
+        df[col] = df[col].astype("Int64")
+    return df.sort_values(["_key", "robot", "status"], kind="stable").drop(columns="_key")
+
+
+def line_summary(scene: Scene, cfg: LineConfig, df: pd.DataFrame) -> dict[str, Any]:
+    """The ``line --json`` numbers (INTERFACES.md section 11) from one run's event log."""
+    k = cfg.robots
+    picked = df[df["status"] == "picked"]
+    missed = df[df["status"] == "missed"]
+    t_end = float(np.nanmax(np.concatenate([picked["t_place_s"].to_numpy(np.float64) + scene.place_dwell_s,
+                                            missed["t_pick_s"].to_numpy(np.float64), [0.0]])))
+    busy = (picked["t_place_s"] + scene.place_dwell_s - picked["t_start_s"]).groupby(picked["robot"]).sum()
+    per = picked.groupby("robot").size()
+    items = len(picked) + len(missed)
+    return {
+        "robots": k, "base_x_mm": list(cfg.base_x_mm), "scope": cfg.scope,
+        "sharing": cfg.sharing if cfg.sharing_applies else None,
+        "policies": list(cfg.policies), "orders": list(cfg.orders),
+        "items": items, "picked": len(picked), "missed": len(missed),
+        "picked_per_robot": [int(per.get(r, 0)) for r in range(k)],
+        "utilisation_per_robot": [round(float(busy.get(r, 0.0)) / t_end, 6) if t_end > 0 else 0.0 for r in range(k)],
+        "missed_by_cause": {c: int(n) for c, n in missed["cause"].value_counts().items()} if len(missed) else {},
+        "total_time_s": round(t_end, 6),
+        "throughput_items_per_min": round(60.0 * len(picked) / t_end, 4) if t_end > 0 else 0.0,
+    }
+
+
+def line_matching_speed(scene: Scene, cfg: LineConfig, layouts_at: Callable[[np.ndarray], np.ndarray],
+                        n_streams: int, lo: float, hi: float, iters: int = 12, *, lam: float | None = None,
+                        chunk: int = 64, devices: int | None = None, progress=None) -> dict[str, np.ndarray]:
+    """The line's matching speed per stream: the largest belt speed with no lost item
+    (a bisection with a fixed number of steps, all streams at once, as for one robot:
+    :func:`deltasort_jax.studies.matching_speed.bisect_matching_speed`).
+
+    Args:
+        layouts_at: speeds (B,) -> layouts (B, nb, N, 2) (a Poisson stream's gaps depend on
+            the speed; the paper's do not).
+    Returns:
+        ``matching_speed_mm_s`` (B,) (NaN below the bracket, ``hi`` above it), ``status``.
+    """
+    def ok_at(v):
+        res = run_line_batch(scene, cfg, layouts_at(v), v, lam=lam, chunk=chunk, devices=devices)
+        if progress is not None:
+            progress(1)
+        return res["missed"] == 0
+
+    low = np.full(n_streams, float(lo))
+    high = np.full(n_streams, float(hi))
+    ok_lo, ok_hi = ok_at(low), ok_at(high)
+    for _ in range(iters):
+        mid = 0.5 * (low + high)
+        ok = ok_at(mid)
+        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
+    status = np.where(~ok_lo, "below_bracket", np.where(ok_hi, "above_bracket", "ok"))
+    speed = np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
+    return {"matching_speed_mm_s": speed, "low_mm_s": low, "high_mm_s": high, "status": status}
