@@ -84,7 +84,8 @@ def cmd_line(args) -> int:
     else:
         layout = layouts_at([speed])[0]
     t0 = time.perf_counter()
-    df = run_line_events(scene, cfg, layout, speed, lam=args.lam)
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    df = run_line_events(scene, cfg, layout, speed, lam=args.lam, dtype=dtype)
     wall = time.perf_counter() - t0
     if args.events:
         write_events_csv(args.events, df)

@@ -25,10 +25,10 @@ import traceback
 
 from ..runtime import distributed
 from ..runtime.parallel import set_host_devices
-from . import analysis, core, experiments, frontend, kinematics, line
+from . import analysis, animate, core, experiments, frontend, kinematics, line
 from .plugins import load_plugin
 
-COMMAND_MODULES = (core, frontend, kinematics, experiments, analysis, line)
+COMMAND_MODULES = (core, frontend, kinematics, experiments, analysis, line, animate)
 # the one line of an interrupted command (exit code 130)
 INTERRUPTED = "deltasort: interrupted; finished chunks are kept"
 

@@ -137,6 +137,7 @@ def simulate_line_beats(layout_xy, params: Params, lp: LineParams, spec: LineSpe
     """
     dtype = params.belt_speed_mm_s.dtype
     layout_xy = jnp.asarray(layout_xy, dtype)
+    lp = jax.tree_util.tree_map(jnp.asarray, lp)
     k = spec.robots
     base = jnp.asarray(lp.base_x_mm, dtype)
     policies = spec.policies
@@ -213,9 +214,17 @@ class _WCarry(NamedTuple):
     fill: Any       # (K,) int32 slots filled in the current box
     busy: Any       # (K,)
     t_end: Any      # (K,) end of its last place dwell
-    rec: LineRun    # per-item records (robot -1: not taken)
+    ptr: Any        # (K,) int32: every item before ptr[r] is taken or past robot r's window
+    rec_i: Any      # (T + pad, 3) int32 per item: robot (-1: not taken), box, slot
+    rec_f: Any      # (T + pad, 9) per item: t_start, t_pick, t_place, pick x y, place x y, paths
     steps: Any
     overflow: Any
+
+
+def _first_true(mask):
+    """Index of the first True of a 1-D mask (its length if none)."""
+    w = mask.shape[0]
+    return jnp.min(jnp.where(mask, jnp.arange(w, dtype=jnp.int32), w))
 
 
 def quota_owners(n: int, quota) -> np.ndarray:
@@ -255,17 +264,18 @@ def _last_robot(owner, spec: LineSpec):
     return owner
 
 
-def _gaps(x, untaken, length):
-    """Each buffer item's gaps to its previous and next untaken neighbour in x (``length``
-    where there is none). x ascending."""
+def _gaps(x, inside, lo, hi):
+    """Each buffer item's gaps to its previous and next item of ``inside`` in x (the untaken
+    items inside the window; x ascending); at the ends, the distance to the window's
+    edges ``lo`` and ``hi``."""
     w = x.shape[0]
     pos = jnp.arange(w)
-    prev = jax.lax.cummax(jnp.where(untaken, pos, -1))
+    prev = jax.lax.cummax(jnp.where(inside, pos, -1))
     prev = jnp.concatenate([jnp.full((1,), -1, prev.dtype), prev[:-1]])
-    nxt = jax.lax.cummin(jnp.where(untaken, pos, w), reverse=True)
+    nxt = jax.lax.cummin(jnp.where(inside, pos, w), reverse=True)
     nxt = jnp.concatenate([nxt[1:], jnp.full((1,), w, nxt.dtype)])
-    g_prev = jnp.where(prev >= 0, x - x[jnp.maximum(prev, 0)], length)
-    g_next = jnp.where(nxt < w, x[jnp.minimum(nxt, w - 1)] - x, length)
+    g_prev = jnp.where(prev >= 0, x - x[jnp.maximum(prev, 0)], x - lo)
+    g_next = jnp.where(nxt < w, x[jnp.minimum(nxt, w - 1)] - x, hi - x)
     return g_prev, g_next
 
 
@@ -273,85 +283,97 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
                          max_steps: int | None = None) -> LineRun:
     """The line in window scope (``docs/line.md#the-window-scope-decision-by-decision``).
 
+    Each decision looks at a buffer of W = ``spec.window_items`` items starting at the
+    robot's first item that is neither taken nor past its window (a per-robot pointer,
+    advanced over taken items by one W-wide scan per decision): every candidate is in it
+    as long as the item after the buffer has not entered the window yet. When it has,
+    ``overflow`` is set (the run is then not exact: :mod:`deltasort_jax.runtime.line`
+    reruns such streams with a larger W, so results never depend on W).
+
     Args:
         items_xy: (T, 2) the stream, global frame at t = 0, sorted by x ascending.
         params: :class:`Params` (belt speed, motion law, workspace in a robot's own frame).
         lp: :class:`LineParams`.
-        spec: :class:`LineSpec` (``scope`` window; ``window_items`` W >= the items a window
-            can hold, else ``overflow``).
+        spec: :class:`LineSpec` (``scope`` window).
         max_steps: bound on decisions (default 4 T + 4 K + 16; reaching it sets ``overflow``).
     Returns:
         :class:`LineRun`.
     """
     dtype = params.belt_speed_mm_s.dtype
     items_xy = jnp.asarray(items_xy, dtype)
+    lp = jax.tree_util.tree_map(jnp.asarray, lp)
     n = items_xy.shape[0]
     k = spec.robots
-    w = min(spec.window_items, n)
-    wa = min(spec.ahead_items, n)
-    x0, y0 = items_xy[:, 0], items_xy[:, 1]
-    v = params.belt_speed_mm_s
-    base = jnp.asarray(lp.base_x_mm, dtype)
+    w = spec.window_items
+    wa = spec.ahead_items
+    pad = max(w, wa) + 1
     inf = jnp.array(jnp.inf, dtype)
     nan = jnp.array(jnp.nan, dtype)
+    # padding items: infinitely far upstream (never enter), never candidates
+    x0 = jnp.concatenate([items_xy[:, 0], jnp.full((pad,), inf)])
+    y0 = jnp.concatenate([items_xy[:, 1], jnp.zeros((pad,), dtype)])
+    v = params.belt_speed_mm_s
+    base = jnp.asarray(lp.base_x_mm, dtype)
     owner = (jnp.full((n,), -1, jnp.int32) if lp.owner is None else jnp.asarray(lp.owner, jnp.int32))
+    owner_p = jnp.concatenate([owner, jnp.full((pad,), -1, jnp.int32)])
     m_slots = lp.slots_mm.shape[1]
-    window_len = params.x_max_mm - params.x_min_mm
     distinct = tuple(dict.fromkeys(spec.policies))
     pol_of = jnp.asarray([distinct.index(p) for p in spec.policies], jnp.int32)
     max_steps = 4 * n + 4 * k + 16 if max_steps is None else max_steps
+    inv_v = 1.0 / jnp.where(v > 0, v, 1.0)
 
-    def allowed(r, idx):
+    def allowed(r, o):
         if spec.sharing in ("free", "let_pass", "even_flow"):
-            return jnp.ones(idx.shape, bool)
-        o = owner[idx]
+            return jnp.ones(o.shape, bool)
         if spec.sharing == "lanes" or (spec.sharing == "every_nth" and not spec.fallback):
             return o == r
         return o <= r  # every_nth with fallback, quota (missed-part feedback)
 
     def first_beyond(b, t):
-        # first item index not yet past x_min + b at t
+        # first item index not yet past x_min + b at t (the padding is never past)
         return jnp.searchsorted(x0, params.x_min_mm + b + v * t, side="right").astype(jnp.int32)
+
+    def untaken_from(rec_i, start, width):
+        return jax.lax.dynamic_slice_in_dim(rec_i[:, 0], start, width) < 0
 
     def body(c: _WCarry) -> _WCarry:
         r, t = first_argmin(c.t)
         b = base[r]
         lo = first_beyond(b, t)
-        idx = lo + jnp.arange(w, dtype=jnp.int32)
+        s0 = jnp.minimum(jnp.maximum(c.ptr[r], lo), n)
+        start = jnp.minimum(s0 + _first_true(untaken_from(c.rec_i, s0, w)), n)
+        idx = start + jnp.arange(w, dtype=jnp.int32)
         valid = idx < n
-        ic = jnp.minimum(idx, n - 1)
-        xl = x0[ic] - b
-        y = y0[ic]
-        taken = c.rec.robot[ic] >= 0
+        xg = jax.lax.dynamic_slice_in_dim(x0, start, w)
+        xl = xg - b
+        y = jax.lax.dynamic_slice_in_dim(y0, start, w)
+        untaken = untaken_from(c.rec_i, start, w) & valid
         entry = entry_time(xl, params)
         entered = t >= entry
         pr = c.p[:, r]
         x_now = xl - v * t
-        ok = valid & ~taken & allowed(r, ic)
+        ok = untaken & allowed(r, jax.lax.dynamic_slice_in_dim(owner_p, start, w))
         reach = reachable(pr, x_now, y, params)
         cand = ok & entered & reach
         # the first item beyond the buffer must not have entered (else W is too small)
-        nxt_i = lo + w
-        nxt_entry = jnp.where(nxt_i < n, entry_time(x0[jnp.minimum(nxt_i, n - 1)] - b, params), inf)
+        nxt_entry = entry_time(x0[start + w] - b, params)
         overflow = c.overflow | (nxt_entry <= t)
 
         if spec.sharing == "let_pass" and k > 1:
             rn = jnp.minimum(r + 1, k - 1)
             bn = base[rn]
-            lo_n = first_beyond(bn, t)
-            ja = lo_n + jnp.arange(wa, dtype=jnp.int32)
-            untaken_a = (ja < n) & (c.rec.robot[jnp.minimum(ja, n - 1)] < 0)
-            ahead_cum = jnp.cumsum(untaken_a.astype(jnp.int32))  # untaken in [lo_n, ja]
+            lo_n = jnp.minimum(first_beyond(bn, t), n)
+            ahead_cum = jnp.cumsum(untaken_from(c.rec_i, lo_n, wa).astype(jnp.int32))  # untaken in [lo_n, .]
             pos = idx - lo_n  # position of each buffer item in the ahead buffer
             ahead = jnp.where(pos > 0, ahead_cum[jnp.clip(pos - 1, 0, wa - 1)], 0)
             overflow = overflow | jnp.any(cand & (pos > wa))
-            leave = (x0[ic] - (params.x_min_mm + bn)) / jnp.where(v > 0, v, 1.0)
+            leave = (xg - (params.x_min_mm + bn)) * inv_v
             cap = jnp.floor((leave - jnp.maximum(t, c.t[rn])) / lp.pick_cycle_s)
             left = (r < k - 1) & (ahead.astype(dtype) < cap)
             cand = cand & ~left
 
         slot = lp.slots_mm[r, jnp.minimum(c.fill[r], m_slots - 1)]
-        view = StepView(x_mm=x_now, y_mm=y, robot_xy_mm=pr, slot_xy_mm=slot, priority=ic)
+        view = StepView(x_mm=x_now, y_mm=y, robot_xy_mm=pr, slot_xy_mm=slot, priority=idx)
 
         def cost_of(name):
             pol = get_policy(name)
@@ -363,13 +385,14 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         for i in range(1, len(distinct)):
             cost = jnp.where(pol_of[r] == i, costs[i], cost)
         if spec.sharing == "even_flow" and k > 1:
-            g_prev, g_next = _gaps(x0[ic], valid & ~taken, window_len)
+            inside = untaken & entered & (x_now > params.x_min_mm)
+            g_prev, g_next = _gaps(x_now, inside, params.x_min_mm, params.x_max_mm)
             flow = 2.0 * g_prev * g_next
             fmin = jnp.min(jnp.where(cand, flow, inf))
             cand = jnp.where(r < k - 1, cand & (flow == fmin), cand)
-        j, cmin = first_argmin(jnp.where(cand, cost, inf))
+        j, _ = first_argmin(jnp.where(cand, cost, inf))
         has = cand[j]
-        item = ic[j]
+        item = idx[j]
         pick_xy, t_pick, s1, s2, t_place = _moves(pr, xl[j], y[j], t, slot, params)
         t_done = t_place + params.place_dwell_s
         # no candidate: wait for the next item (not taken, rule permitting) to enter
@@ -377,21 +400,9 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         t_next = jnp.minimum(jnp.min(jnp.where(later, entry, inf)), nxt_entry)
         full = c.fill[r] + 1 >= m_slots
         t_new = jnp.where(has, t_done + jnp.where(full, lp.box_change_s, 0.0), t_next)
-        shift = jnp.stack([b, jnp.zeros((), dtype)])
-        rec = c.rec
-        at = jnp.where(has, item, n)  # n: out of range, dropped
-        rec = rec._replace(
-            robot=rec.robot.at[at].set(r, mode="drop"),
-            box=rec.box.at[at].set(c.box[r], mode="drop"),
-            slot=rec.slot.at[at].set(c.fill[r], mode="drop"),
-            t_start=rec.t_start.at[at].set(t, mode="drop"),
-            t_pick=rec.t_pick.at[at].set(t_pick, mode="drop"),
-            t_place=rec.t_place.at[at].set(t_place, mode="drop"),
-            pick_xy=rec.pick_xy.at[at].set(pick_xy + shift, mode="drop"),
-            place_xy=rec.place_xy.at[at].set(slot + shift, mode="drop"),
-            pick_path=rec.pick_path.at[at].set(s1, mode="drop"),
-            place_path=rec.place_path.at[at].set(s2, mode="drop"),
-        )
+        at = jnp.where(has, item, n + pad)  # out of range: dropped
+        row_i = jnp.stack([r, c.box[r], c.fill[r]]).astype(jnp.int32)
+        row_f = jnp.stack([t, t_pick, t_place, pick_xy[0] + b, pick_xy[1], slot[0] + b, slot[1], s1, s2])
         return _WCarry(
             t=c.t.at[r].set(t_new),
             p=c.p.at[:, r].set(jnp.where(has, slot, pr)),
@@ -399,7 +410,9 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
             fill=c.fill.at[r].set(jnp.where(has, jnp.where(full, 0, c.fill[r] + 1), c.fill[r])),
             busy=c.busy.at[r].add(jnp.where(has, t_done - t, 0.0)),
             t_end=c.t_end.at[r].set(jnp.where(has, t_done, c.t_end[r])),
-            rec=rec,
+            ptr=c.ptr.at[r].set(start),
+            rec_i=c.rec_i.at[at].set(row_i, mode="drop"),
+            rec_f=c.rec_f.at[at].set(row_f.astype(dtype), mode="drop"),
             steps=c.steps + 1,
             overflow=overflow,
         )
@@ -407,31 +420,23 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
     def cond(c: _WCarry):
         return jnp.isfinite(jnp.min(c.t)) & (c.steps < max_steps)
 
-    full_nan = jnp.full((n,), nan)
-    rec0 = LineRun(
-        robot=jnp.full((n,), -1, jnp.int32), box=jnp.full((n,), -1, jnp.int32),
-        slot=jnp.full((n,), -1, jnp.int32), t_start=full_nan, t_pick=full_nan, t_place=full_nan,
-        pick_xy=jnp.full((n, 2), nan), place_xy=jnp.full((n, 2), nan), pick_path=full_nan,
-        place_path=full_nan, lost_t=None, t_free=None, busy_s=None, owner=None, steps=None,
-        overflow=None,
-    )
     c0 = _WCarry(
         t=jnp.zeros((k,), dtype),
         p=jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k)),
         box=jnp.zeros((k,), jnp.int32), fill=jnp.zeros((k,), jnp.int32), busy=jnp.zeros((k,), dtype),
-        t_end=jnp.zeros((k,), dtype), rec=rec0, steps=jnp.zeros((), jnp.int32),
-        overflow=jnp.zeros((), bool),
+        t_end=jnp.zeros((k,), dtype), ptr=jnp.zeros((k,), jnp.int32),
+        rec_i=jnp.full((n + pad, 3), -1, jnp.int32), rec_f=jnp.full((n + pad, 9), nan),
+        steps=jnp.zeros((), jnp.int32), overflow=jnp.zeros((), bool),
     )
     c = jax.lax.while_loop(cond, body, c0)
     last = _last_robot(owner, spec)
-    lost = c.rec.robot < 0
-    cross = cross_time(x0 - base[last], params)
-    return c.rec._replace(
-        lost_t=jnp.where(lost, cross, inf),
-        t_free=c.t_end,
-        busy_s=c.busy,
-        owner=owner,
-        steps=c.steps,
+    ri, rf = c.rec_i[:n], c.rec_f[:n]
+    lost = ri[:, 0] < 0
+    cross = cross_time(items_xy[:, 0] - base[last], params)
+    return LineRun(
+        robot=ri[:, 0], box=ri[:, 1], slot=ri[:, 2], t_start=rf[:, 0], t_pick=rf[:, 1], t_place=rf[:, 2],
+        pick_xy=rf[:, 3:5], place_xy=rf[:, 5:7], pick_path=rf[:, 7], place_path=rf[:, 8],
+        lost_t=jnp.where(lost, cross, inf), t_free=c.t_end, busy_s=c.busy, owner=owner, steps=c.steps,
         overflow=c.overflow | (c.steps >= max_steps),
     )
 
