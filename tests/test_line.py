@@ -4,6 +4,7 @@ CLI and its errors."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from functools import cache
 
@@ -15,7 +16,13 @@ import pytest
 
 from deltasort_jax.baselines.line_reference import simulate_line_reference
 from deltasort_jax.cli.main import main
-from deltasort_jax.engine.line import LineSpec, item_owners, quota_owners, simulate_line_window
+from deltasort_jax.engine.line import (
+    LineSpec,
+    item_owners,
+    quota_owners,
+    simulate_line_window,
+    window_items_needed,
+)
 from deltasort_jax.engine.simulate import simulate_run_jit
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import load_scene, make_params
@@ -26,7 +33,6 @@ from deltasort_jax.runtime.line import (
     run_line_batch,
     run_line_events,
     sorted_stream,
-    window_specs,
 )
 from deltasort_jax.runtime.parallel import programs_compiled
 
@@ -161,19 +167,17 @@ def test_matching_speed_of_two_robots_beats_one(capsys):
     assert speeds[2] > 1.3 * speeds[1] > 0
 
 
-def test_small_first_buffer_reruns_give_the_full_buffer_results():
+def test_a_buffer_smaller_than_a_window_is_flagged_never_silent():
     cfg = make_line(SCENE, 2, scope="window")
     lay = np.asarray(random_beats(jax.random.PRNGKey(1), SCENE, 8, stream=True))[None]
     items, _ = sorted_stream(lay)
-    first, full = window_specs(SCENE, cfg, items)
-    assert first.window_items < full.window_items
-    params = make_params(SCENE, "bottom_to_top", 40.0, dtype=np.float64)  # overload: backlogs overflow W
+    full = line_spec(SCENE, cfg, items)
+    assert full.window_items > window_items_needed(items[0, :, 0], SCENE.x_max_mm - SCENE.x_min_mm)
+    small = dataclasses.replace(full, window_items=32)
+    params = make_params(SCENE, "bottom_to_top", 20.0, dtype=np.float64)
     lp = line_params(SCENE, cfg, item_owners(items[..., 1], "free", 2)[0], np.float64)
-    a = simulate_line_window(jnp.asarray(items[0]), params, lp, first)
-    b = simulate_line_window(jnp.asarray(items[0]), params, lp, full)
-    assert bool(a.overflow) and not bool(b.overflow)
-    out = run_line_batch(SCENE, cfg, lay, [40.0], dtype=np.float64)
-    assert out["picked_per_robot"].sum() == int(np.sum(np.asarray(b.robot) >= 0))
+    assert bool(simulate_line_window(jnp.asarray(items[0]), params, lp, small).overflow)
+    assert not bool(simulate_line_window(jnp.asarray(items[0]), params, lp, full).overflow)
 
 
 def test_no_recompile_across_speeds():
@@ -183,7 +187,7 @@ def test_no_recompile_across_speeds():
     from deltasort_jax.runtime.line import _summary_kernel  # noqa: PLC0415 -- a private cache, inspected
 
     items, _ = sorted_stream(lay)
-    fn = _summary_kernel(window_specs(SCENE, cfg, items)[0])
+    fn = _summary_kernel(line_spec(SCENE, cfg, items))
     before = programs_compiled(fn)
     run_line_batch(SCENE, cfg, lay, [12.0, 13.0, 14.0, 15.0], chunk=4)
     assert programs_compiled(fn) == before

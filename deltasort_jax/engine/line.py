@@ -214,17 +214,10 @@ class _WCarry(NamedTuple):
     fill: Any       # (K,) int32 slots filled in the current box
     busy: Any       # (K,)
     t_end: Any      # (K,) end of its last place dwell
-    ptr: Any        # (K,) int32: every item before ptr[r] is taken or past robot r's window
     rec_i: Any      # (T + pad, 3) int32 per item: robot (-1: not taken), box, slot
     rec_f: Any      # (T + pad, 9) per item: t_start, t_pick, t_place, pick x y, place x y, paths
     steps: Any
     overflow: Any
-
-
-def _first_true(mask):
-    """Index of the first True of a 1-D mask (its length if none)."""
-    w = mask.shape[0]
-    return jnp.min(jnp.where(mask, jnp.arange(w, dtype=jnp.int32), w))
 
 
 def quota_owners(n: int, quota) -> np.ndarray:
@@ -284,11 +277,13 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
     """The line in window scope (``docs/line.md#the-window-scope-decision-by-decision``).
 
     Each decision looks at a buffer of W = ``spec.window_items`` items starting at the
-    robot's first item that is neither taken nor past its window (a per-robot pointer,
-    advanced over taken items by one W-wide scan per decision): every candidate is in it
-    as long as the item after the buffer has not entered the window yet. When it has,
-    ``overflow`` is set (the run is then not exact: :mod:`deltasort_jax.runtime.line`
-    reruns such streams with a larger W, so results never depend on W).
+    first item not yet past the deciding robot's window (a ``searchsorted`` on the sorted
+    stream): every candidate is in it as long as the item after the buffer has not entered
+    the window yet, which :func:`window_items_needed` guarantees (W >= the most items any
+    window of the stream holds, + 1). Otherwise ``overflow`` is set, never silently.
+    (A buffer that starts at the first *untaken* item was tried: in the paper scene the
+    robots carry a backlog of up to a whole window of untaken items, so it needed the same
+    W and cost 25 % more.)
 
     Args:
         items_xy: (T, 2) the stream, global frame at t = 0, sorted by x ascending.
@@ -340,8 +335,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         r, t = first_argmin(c.t)
         b = base[r]
         lo = first_beyond(b, t)
-        s0 = jnp.minimum(jnp.maximum(c.ptr[r], lo), n)
-        start = jnp.minimum(s0 + _first_true(untaken_from(c.rec_i, s0, w)), n)
+        start = jnp.minimum(lo, n)
         idx = start + jnp.arange(w, dtype=jnp.int32)
         valid = idx < n
         xg = jax.lax.dynamic_slice_in_dim(x0, start, w)
@@ -410,7 +404,6 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
             fill=c.fill.at[r].set(jnp.where(has, jnp.where(full, 0, c.fill[r] + 1), c.fill[r])),
             busy=c.busy.at[r].add(jnp.where(has, t_done - t, 0.0)),
             t_end=c.t_end.at[r].set(jnp.where(has, t_done, c.t_end[r])),
-            ptr=c.ptr.at[r].set(start),
             rec_i=c.rec_i.at[at].set(row_i, mode="drop"),
             rec_f=c.rec_f.at[at].set(row_f.astype(dtype), mode="drop"),
             steps=c.steps + 1,
@@ -424,7 +417,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         t=jnp.zeros((k,), dtype),
         p=jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k)),
         box=jnp.zeros((k,), jnp.int32), fill=jnp.zeros((k,), jnp.int32), busy=jnp.zeros((k,), dtype),
-        t_end=jnp.zeros((k,), dtype), ptr=jnp.zeros((k,), jnp.int32),
+        t_end=jnp.zeros((k,), dtype),
         rec_i=jnp.full((n + pad, 3), -1, jnp.int32), rec_f=jnp.full((n + pad, 9), nan),
         steps=jnp.zeros((), jnp.int32), overflow=jnp.zeros((), bool),
     )

@@ -242,11 +242,6 @@ def sorted_stream(layouts) -> tuple[np.ndarray, np.ndarray]:
     return np.take_along_axis(flat, perm[..., None], axis=1), perm.astype(np.int32)
 
 
-# the window scope's first buffer: enough while the robots keep up (few untaken items per
-# window); a stream whose buffer overflowed is run again with the whole window's worth
-FIRST_WINDOW_ITEMS = 64
-
-
 def line_spec(scene: Scene, cfg: LineConfig, items_sorted=None, window_items: int | None = None) -> LineSpec:
     """The static :class:`LineSpec`. ``window_items`` None: the most items any window of the
     streams (B, T, 2) can hold (exact, :func:`window_items_needed`); buffer sizes are on a
@@ -262,14 +257,6 @@ def line_spec(scene: Scene, cfg: LineConfig, items_sorted=None, window_items: in
             wa = buffer_ladder(max(window_items_needed(x, span) for x in xs) + 1)
     return LineSpec(robots=cfg.robots, scope=cfg.scope, sharing=cfg.sharing, fallback=cfg.fallback,
                     policies=cfg.policies, window_items=w, ahead_items=wa)
-
-
-def window_specs(scene: Scene, cfg: LineConfig, items_sorted) -> list[LineSpec]:
-    """The buffer sizes a window-scope batch tries in turn: :data:`FIRST_WINDOW_ITEMS`, then
-    the whole window's worth (exact by construction)."""
-    full = line_spec(scene, cfg, items_sorted)
-    first = line_spec(scene, cfg, items_sorted, FIRST_WINDOW_ITEMS)
-    return [first, full] if first.window_items < full.window_items else [full]
 
 
 # ---------------------------------------------------------------------------------
@@ -323,19 +310,9 @@ def run_line_batch(scene: Scene, cfg: LineConfig, layouts, speeds, *, lam: float
     else:
         items, _ = sorted_stream(layouts)
         owner = item_owners(items[..., 1], cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
-        lp = line_params(scene, cfg, None, dtype)
-        out, todo = None, np.arange(b)
-        for spec in window_specs(scene, cfg, items):
-            part = batch_apply(_summary_kernel(spec), (items[todo], owner[todo], speeds[todo]), (params, lp),
-                               chunk_size=chunk, devices=devices, progress=progress)
-            if out is None:
-                out = part
-            else:
-                for key in out:
-                    out[key][todo] = part[key]
-            todo = todo[np.asarray(part["overflow"], bool)]
-            if not todo.size:
-                break
+        spec = line_spec(scene, cfg, items)
+        out = batch_apply(_summary_kernel(spec), (items, owner, speeds), (params, line_params(scene, cfg, None, dtype)),
+                          chunk_size=chunk, devices=devices, progress=progress)
     if np.any(out["overflow"]):
         raise RuntimeError("a line window held more items than its buffer (raise LineSpec.window_items)")
     out = {k: np.asarray(v) for k, v in out.items() if k != "overflow"}
@@ -381,11 +358,9 @@ def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam:
     else:
         items, perm = sorted_stream(layout[None])
         owner = item_owners(items[0, :, 1], cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
-        for spec in window_specs(scene, cfg, items):
-            res = jax.tree_util.tree_map(np.asarray, _one_window(spec)(items[0], params,
-                                                                        line_params(scene, cfg, owner, dtype)))
-            if not bool(res.overflow):
-                break
+        spec = line_spec(scene, cfg, items)
+        res = jax.tree_util.tree_map(np.asarray, _one_window(spec)(items[0], params,
+                                                                    line_params(scene, cfg, owner, dtype)))
         if bool(res.overflow):
             raise RuntimeError("a line window held more items than its buffer")
         restricted = cfg.sharing == "lanes" or (cfg.sharing == "every_nth" and not cfg.fallback)
