@@ -208,3 +208,29 @@ def test_bad_input_is_a_clear_error(argv, message, capsys):
     assert main(["line", *argv, "--beats", "2"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("deltasort: error: ") and message in err
+
+
+def test_line_study_writes_its_files_and_its_report_section(tmp_path):
+    from deltasort_jax.report.line import report_md  # noqa: PLC0415 -- the renderer, only here
+    from deltasort_jax.studies import line as study  # noqa: PLC0415
+
+    out = study.run(tmp_path, quick=True, progress=False,
+                    sizes={"streams": 3, "beats": 3, "robots": (1, 2), "rules": ("beat", "free", "lanes"),
+                           "iters": 2, "densities": (), "chunk": 4})
+    assert set(out["best_rule"]) == {"1", "2"}
+    for name in ("line_matching_speed.csv", "line_overload.csv", "line_winners.csv", "line_robots_needed.csv",
+                 "line_summary.json"):
+        assert (tmp_path / name).exists()
+    ms = pd.read_csv(tmp_path / "line_matching_speed.csv")
+    assert len(ms) == 3 * (2 + 3) and ms.matching_speed_mm_s.notna().all()
+    md = report_md(tmp_path)
+    assert "## A line of robots" in md and "| 2 | lanes |" in md and (tmp_path / "figures" / "line.png").exists()
+
+
+def test_bench_line_reports_decisions_per_second(capsys):
+    assert main(["bench", "--line", "--robots", "2", "--batch", "4", "--beats", "2", "--repeats", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("single_decisions_per_s", "line_beat_decisions_per_s", "line_window_decisions_per_s",
+                "line_cost_ratio_beat", "line_cost_ratio_window", "device_kind"):
+        assert out[key] > 0 if key != "device_kind" else out[key]
+    assert out["line_beat_decisions"] == 4 * 2 * 2 * SCENE.items_per_beat

@@ -25,6 +25,8 @@ from ..planners.lookahead import check_config_items as check_lookahead_config
 from ..runtime.frontend import PAPER_STREAM, camera_keys, stream_layouts_for_seeds
 from ..runtime.sweeps import SEED_LIMIT, check_seed
 from ..studies.bench import BENCH_PLANNERS, BENCH_POLICIES, run_bench
+from ..studies.bench_line import DEFAULT_STREAMS as LINE_STREAMS
+from ..studies.bench_line import bench_line
 from ..studies.bench_vision import DEFAULT_STREAMS, bench_vision
 from .args import add_stream_args, add_vision_arg, stream_spec
 
@@ -218,6 +220,16 @@ def run_sensed(scene, layout, policy, order, speed, lam, mode, seed=0, dtype=np.
 # ---------------------------------------------------------------------------------
 def cmd_bench(args) -> int:
     scene = load_scene(args.scene)
+    if args.line:
+        if args.vision:
+            raise ValueError("--line and --vision are separate benchmarks; give one")
+        check_policy(args.policy, BENCH_POLICIES)
+        if args.speed is not None:
+            make_params(scene, args.order, args.speed)  # validates the speed
+        out = bench_line(scene, robots=args.robots, streams=args.batch or LINE_STREAMS, boxes=args.beats,
+                         policy=args.policy, speed=args.speed, seed=check_seed(args.seed), repeats=args.repeats)
+        print(json_text(out) if args.json else "\n".join(f"{k:28s} {v}" for k, v in out.items()))
+        return 0
     if args.vision:
         speed = scene.belt_speed_mm_s if args.speed is None else args.speed
         make_params(scene, args.order, speed)  # validates the speed
@@ -287,6 +299,9 @@ def register(sub) -> None:
                    help="beats for the plain NumPy/Python GA as well (~50 s each; default 0)")
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
+    p.add_argument("--line", action="store_true",
+                   help="benchmark a line of --robots robots (decisions/s) against the single robot, one run")
+    p.add_argument("--robots", type=int, default=3, help="--line: robots on the belt (default 3)")
     p.add_argument("--vision", action="store_true",
                    help="benchmark the front end: --batch streams (default 1000) of --beats beats, filtered and "
                         "run through the camera, against perfect-sensing runs of the same streams")

@@ -7,7 +7,7 @@ The keys are the studies' step names (:data:`deltasort_jax.studies.reproduce.STU
 
 from __future__ import annotations
 
-from . import bounds, calibration, figures, lambda_search, vision
+from . import bounds, calibration, figures, lambda_search, line, vision
 from . import planners as lookahead_planners
 
 SECTIONS = {
@@ -19,4 +19,5 @@ SECTIONS = {
     "han_oneshot": lookahead_planners.oneshot_md,
     "planners_paper": lookahead_planners.paper_md,
     "planners_decision": lookahead_planners.decision_md,
+    "line": line.report_md,
 }

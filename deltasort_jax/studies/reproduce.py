@@ -36,6 +36,7 @@ from . import (
     figures,
     han_oneshot,
     lambda_search,
+    line,
     planners_decision,
     planners_paper,
     vision,
@@ -93,6 +94,7 @@ STUDIES: tuple[Study, ...] = (
     Study("han_oneshot", _analysis(han_oneshot), "look-ahead planners: one-shot instances, one drop-off point"),
     Study("planners_paper", _analysis(planners_paper), "look-ahead planners in the paper's scene (single beats)"),
     Study("planners_decision", _analysis(planners_decision), "look-ahead planners: decision time per pick"),
+    Study("line", _analysis(line), "a line of robots: matching speed by rule and K, overload, winners"),
 )
 STUDY_NAMES = tuple(s.name for s in STUDIES)
 

@@ -16,6 +16,7 @@ compiled programs.
 from __future__ import annotations
 
 PROFILES = ("full", "quick", "test")
+LINE_RULES = ("beat", "free", "every_nth", "every_nth_fallback", "quota", "lanes", "let_pass", "even_flow")
 
 SIZES: dict[str, dict[str, dict]] = {
     # the paper's protocol with statistics: <= 15 min on 2 cores
@@ -38,6 +39,10 @@ SIZES: dict[str, dict[str, dict]] = {
         "planners_paper": {"beats": 50, "speed": 7.0, "orders": ("bottom_to_top", "top_to_bottom"),
                            "planners": ("dp W=9", "rollout", "beam")},
         # the front end (issue 11): filter quality, tolerance, matching speed with the camera
+        # the line of robots (issue 13): matching speed per rule and K, overload, winners
+        "line": {"streams": 100, "beats": 10, "robots": (1, 2, 3, 4), "rules": LINE_RULES, "iters": 6,
+                 "v1_bracket": (2.0, 14.0), "chunk": 100, "densities": (150.0, 450.0), "density_streams": 24,
+                 "density_beats": 8},
         "vision": {"seeds": 8, "beats": 20, "speed": 7.0, "triggers": (20.0, 40.0, 80.0, 120.0, 170.0, 200.0),
                    "sigmas": (0.0, 0.5, 1.0, 2.0, 4.0), "tols": (0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 19.0),
                    "tol_sigmas": (0.5, 1.0, 2.0), "ms_seeds": 32, "ms_beats": 50, "ms_iters": 7,
@@ -62,6 +67,8 @@ SIZES: dict[str, dict[str, dict]] = {
         "planners_decision": {"beats": 1},
         "planners_paper": {"beats": 2, "speed": 7.0, "orders": ("bottom_to_top",), "planners": ("rollout",),
                            "policies": ()},
+        "line": {"streams": 8, "beats": 6, "robots": (1, 2), "rules": ("beat", "free", "every_nth"), "iters": 3,
+                 "v1_bracket": (2.0, 14.0), "chunk": 8, "densities": (), "density_streams": 4, "density_beats": 4},
         "vision": {"seeds": 2, "beats": 10, "speed": 7.0, "triggers": (40.0,), "sigmas": (0.5, 2.0),
                    "tols": (2.0, 8.0, 16.0), "tol_sigmas": (0.5, 2.0), "ms_seeds": 4, "ms_beats": 50,
                    "ms_iters": 3, "ms_bracket": (5.0, 12.0), "ms_strategies": ("GRS",),
