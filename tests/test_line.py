@@ -234,3 +234,28 @@ def test_bench_line_reports_decisions_per_second(capsys):
                 "line_cost_ratio_beat", "line_cost_ratio_window", "device_kind"):
         assert out[key] > 0 if key != "device_kind" else out[key]
     assert out["line_beat_decisions"] == 4 * 2 * 2 * SCENE.items_per_beat
+
+
+def test_planner_robots_in_the_window_scope(capsys):
+    """A look-ahead planner decides for a line robot (one drop-off point, Poisson stream): every
+    item once, and dp with a window of 1 (its base fs ranks the single item) is fs itself."""
+    out = {}
+    for argv in (["--policy", "dp", "--window", "1"], ["--policy", "fs"], ["--policy", "rollout", "--horizon", "3"]):
+        assert main(["line", "--scene", "fixed_dropoff", "--stream", "poisson", "--rate", "3", "--speed", "150",
+                     "--beats", "3", "--scope", "window", "--json", *argv]) == 0
+        out[argv[1] + (argv[3] if len(argv) > 2 else "")] = json.loads(capsys.readouterr().out)
+    for o in out.values():
+        assert o["picked"] + o["missed"] == o["items"] == 36
+    assert out["dp1"]["picked"] == out["fs"]["picked"] and out["dp1"]["total_time_s"] == out["fs"]["total_time_s"]
+
+
+def test_han_continuous_study_writes_and_renders(tmp_path):
+    from deltasort_jax.report.han_continuous import report_md  # noqa: PLC0415 -- the renderer, only here
+    from deltasort_jax.studies import han_continuous  # noqa: PLC0415
+
+    han_continuous.run(tmp_path, quick=True, progress=False,
+                       sizes={"streams": 2, "beats": 2, "rates": (1.0, 4.0), "policies": ("FIFO", "nearest", "rollout")})
+    df = pd.read_csv(tmp_path / "han_continuous.csv")
+    assert len(df) == 2 * 3 * 2 and (df.picked + df.missed == df["items"]).all()
+    md = report_md(tmp_path)
+    assert "| rollout | FIFO |" in md and (tmp_path / "figures" / "han_continuous.png").exists()

@@ -14,11 +14,12 @@ from ..engine.streams import check_stream
 from ..files import check_output_file, json_text
 from ..model.layouts import random_beats, read_layout_csv
 from ..model.scene import load_scene, make_params
+from ..planners.lookahead import LINE_PLANNERS, line_decider
 from ..runtime.frontend import PAPER_STREAM, stream_layouts_for_seeds
 from ..runtime.line import line_matching_speed, line_summary, line_tables, make_line, run_line_events
 from ..runtime.sweeps import check_seed
 from .args import add_stream_args, stream_spec
-from .core import add_scene_args
+from .core import add_scene_args, planner_config
 
 DEFAULT_BEATS = 50
 MATCH_ITERS = 14
@@ -46,8 +47,10 @@ def line_config_from_args(args, scene, stream_kind: str):
         kw["fallback"] = True
     policies = [p or args.policy for p in pol_default] if pol_default and len(pol_default) == robots else None
     orders = [o or args.order for o in ord_default] if ord_default and len(ord_default) == robots else None
+    deciders = tuple((p, line_decider(p, planner_config(p, args, scene)))
+                     for p in dict.fromkeys(policies or [args.policy]) if p in LINE_PLANNERS)
     return make_line(scene, robots, policy=args.policy, order=args.order, policies=policies, orders=orders,
-                     stream_kind=stream_kind, **kw)
+                     stream_kind=stream_kind, deciders=deciders, **kw)
 
 
 def cmd_line(args) -> int:
@@ -128,7 +131,14 @@ def register(sub) -> None:
                    help=f"{' or '.join(SCOPES)}: which items a box may take (default beat for the paper stream, "
                         "window for the others)")
     p.add_argument("--box-change-s", type=float, default=None, help="time between a robot's boxes, s (default 0)")
-    p.add_argument("--policy", default="greedy", help="every robot's policy (default greedy)")
+    p.add_argument("--policy", default="greedy",
+                   help="every robot's policy (default greedy), or a look-ahead planner (dp, rollout, beam; window scope)")
+    p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
+    p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
+    p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
+    p.add_argument("--horizon", type=int, default=None,
+                   help="rollout: base-policy picks simulated (default: to the end of the box); beam: levels")
+    p.add_argument("--beam", type=int, default=None, help="beam: partial orders kept per level (default 4)")
     p.add_argument("--order", default="bottom_to_top", help="every robot's placement order")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
     p.add_argument("--lambda", dest="lam", type=float, default=None, help="cost weight (default: scene's)")

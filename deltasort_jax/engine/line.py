@@ -38,7 +38,7 @@ import numpy as np
 from ..model.motion import cross_time, entry_time, move_duration, reachable
 from ..model.scene import Params, Scene, make_params
 from .policies import StepView, get_policy
-from .simulate import BeatResult, _moves, first_argmin, simulate_beat
+from .simulate import BeatResult, StepCarry, _moves, first_argmin, simulate_beat
 
 SCOPES = ("beat", "window")
 SHARING_RULES = ("free", "every_nth", "quota", "lanes", "let_pass", "even_flow")
@@ -61,6 +61,12 @@ class LineSpec:
         window_items: W, the window scope's item buffer (static; see :func:`window_items_needed`).
         ahead_items: the ``let_pass`` count buffer (items from robot r + 1's downstream edge to
             robot r's upstream edge).
+        deciders: ``(name, hook)`` for the robots whose "policy" is a look-ahead planner
+            (window scope): ``hook(carry, x0, y0, entry_t, t, cand, done, params,
+            lookahead_mm) -> j`` names the buffer item to pick, with ``carry`` a one-robot
+            :class:`deltasort_jax.engine.simulate.StepCarry` over the buffer (built by
+            :func:`deltasort_jax.planners.lookahead.line_decider`; the engine cannot import
+            the planners, which sit above it).
     """
 
     robots: int = 1
@@ -70,6 +76,7 @@ class LineSpec:
     policies: tuple[str, ...] = ("greedy",)
     window_items: int = 64
     ahead_items: int = 64
+    deciders: tuple = ()
 
     def last_taker(self) -> bool:
         """Whether an item may pass to the last robot (else: only its owner takes it)."""
@@ -89,6 +96,7 @@ class LineParams(NamedTuple):
         pick_cycle_s: () ``let_pass``'s estimate of one pick cycle, s.
         owner: (T,) int32 the rule's owner of each item of the x-sorted stream (-1: any
             robot; :func:`item_owners`, host side, float64); window scope only.
+        lookahead_mm: () how far upstream of its window a planner robot sees, mm.
     """
 
     base_x_mm: Any
@@ -98,6 +106,7 @@ class LineParams(NamedTuple):
     box_change_s: Any
     pick_cycle_s: Any
     owner: Any = None
+    lookahead_mm: Any = 0.0
 
 
 def default_pick_cycle_s(scene: Scene) -> float:
@@ -369,22 +378,29 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         slot = lp.slots_mm[r, jnp.minimum(c.fill[r], m_slots - 1)]
         view = StepView(x_mm=x_now, y_mm=y, robot_xy_mm=pr, slot_xy_mm=slot, priority=idx)
 
-        def cost_of(name):
-            pol = get_policy(name)
-            cst = pol.cost_fn(view, params)
-            return cst.astype(dtype) if not pol.indexed else (cst // w).astype(dtype)
-
-        costs = [cost_of(q) for q in distinct]
-        cost = costs[0]
-        for i in range(1, len(distinct)):
-            cost = jnp.where(pol_of[r] == i, costs[i], cost)
+        hooks = dict(spec.deciders)
         if spec.sharing == "even_flow" and k > 1:
             inside = untaken & entered & (x_now > params.x_min_mm)
             g_prev, g_next = _gaps(x_now, inside, params.x_min_mm, params.x_max_mm)
             flow = 2.0 * g_prev * g_next
             fmin = jnp.min(jnp.where(cand, flow, inf))
             cand = jnp.where(r < k - 1, cand & (flow == fmin), cand)
-        j, _ = first_argmin(jnp.where(cand, cost, inf))
+
+        def choice(name):
+            if name in hooks:  # a look-ahead planner over the buffer, in robot r's frame
+                carry = StepCarry(t=t, robot_xy=pr, done=~ok, lost_t=jnp.full((w,), inf), src=jnp.zeros((), jnp.int32),
+                                  step=c.fill[r], filled=c.fill[r])
+                return hooks[name](carry, xl, y, entry, t, cand, ~ok, params._replace(slots_mm=lp.slots_mm[r]),
+                                   lp.lookahead_mm).astype(jnp.int32)
+            pol = get_policy(name)
+            cst = pol.cost_fn(view, params)
+            cst = cst.astype(dtype) if not pol.indexed else (cst // w).astype(dtype)
+            return first_argmin(jnp.where(cand, cst, inf))[0].astype(jnp.int32)
+
+        picks = [choice(q) for q in distinct]
+        j = picks[0]
+        for i in range(1, len(distinct)):
+            j = jnp.where(pol_of[r] == i, picks[i], j)
         has = cand[j]
         item = idx[j]
         pick_xy, t_pick, s1, s2, t_place = _moves(pr, xl[j], y[j], t, slot, params)

@@ -59,6 +59,9 @@ class LineConfig:
         box_change_s: time between boxes, s.
         pick_cycle_s: ``let_pass``'s cycle estimate (None: the scene's default).
         allow_overlap: windows may overlap (a taken item is gone for the others).
+        deciders: ``(planner name, hook)`` for robots whose policy is a look-ahead planner
+            (window scope; :func:`deltasort_jax.planners.lookahead.line_decider`).
+        lookahead_mm: how far upstream of its window a planner robot sees, mm.
     """
 
     robots: int = 1
@@ -73,6 +76,8 @@ class LineConfig:
     box_change_s: float = 0.0
     pick_cycle_s: float | None = None
     allow_overlap: bool = False
+    deciders: tuple = ()
+    lookahead_mm: float = 0.0
 
     @property
     def sharing_applies(self) -> bool:
@@ -101,7 +106,8 @@ def make_line(scene: Scene, robots: int = 1, *, spacing_mm: float | None = None,
               sharing: str = "free", fallback: bool = False, quota=None, lanes_y_mm=None,
               scope: str | None = None, policy: str = "greedy", order: str = "bottom_to_top",
               policies=None, orders=None, box_change_s: float = 0.0, pick_cycle_s: float | None = None,
-              allow_overlap: bool = False, stream_kind: str = "paper") -> LineConfig:
+              allow_overlap: bool = False, stream_kind: str = "paper", deciders=(),
+              lookahead_mm: float | None = None) -> LineConfig:
     """A validated :class:`LineConfig` (every error names the flag and the allowed range).
 
     Robot r sits at ``base_x_mm[r]``, or at ``-r * spacing_mm`` (default spacing: the
@@ -159,8 +165,13 @@ def make_line(scene: Scene, robots: int = 1, *, spacing_mm: float | None = None,
     ords = tuple(orders) if orders is not None else (order,) * robots
     if len(pols) != robots or len(ords) != robots:
         raise ValueError(f"[[robots]] must have {robots} entries (one per robot), got {len(pols)}")
+    planners = dict(deciders)
     for p in pols:
-        check_policy(p, line_policies())
+        if p in planners:
+            if scope != "window":
+                raise ValueError(f"--policy {p} (a look-ahead planner) runs in the window scope: add --scope window")
+        else:
+            check_policy(p, line_policies() + tuple(planners))
     for o in ords:
         check_order(o)
     if not math.isfinite(box_change_s) or box_change_s < 0:
@@ -169,7 +180,8 @@ def make_line(scene: Scene, robots: int = 1, *, spacing_mm: float | None = None,
         raise ValueError(f"pick_cycle_s must be > 0, got {pick_cycle_s!r}")
     return LineConfig(robots=robots, base_x_mm=base, sharing=sharing, fallback=bool(fallback), quota=q,
                       lanes_y_mm=lanes, scope=scope, policies=pols, orders=ords, box_change_s=float(box_change_s),
-                      pick_cycle_s=pick_cycle_s, allow_overlap=bool(allow_overlap))
+                      pick_cycle_s=pick_cycle_s, allow_overlap=bool(allow_overlap), deciders=tuple(deciders),
+                      lookahead_mm=float(scene.lookahead_mm if lookahead_mm is None else lookahead_mm))
 
 
 def line_policies() -> tuple[str, ...]:
@@ -229,7 +241,7 @@ def line_params(scene: Scene, cfg: LineConfig, owner=None, dtype=np.float32) -> 
         base_x_mm=np.asarray(cfg.base_x_mm, dtype), slots_mm=_slots(scene, cfg, dtype),
         quota=np.asarray(cfg.quota if cfg.quota is not None else [1.0 / k] * k, dtype),
         lanes_y_mm=np.asarray(lanes, dtype), box_change_s=np.asarray(cfg.box_change_s, dtype),
-        pick_cycle_s=np.asarray(cycle, dtype), owner=owner)
+        pick_cycle_s=np.asarray(cycle, dtype), owner=owner, lookahead_mm=np.asarray(cfg.lookahead_mm, dtype))
 
 
 def sorted_stream(layouts) -> tuple[np.ndarray, np.ndarray]:
@@ -248,7 +260,8 @@ def line_spec(scene: Scene, cfg: LineConfig, items_sorted=None, window_items: in
     short ladder so that streams of a similar density share one program."""
     w = wa = 32
     if cfg.scope == "window" and items_sorted is not None:
-        length = scene.x_max_mm - scene.x_min_mm
+        # a planner robot also sees lookahead_mm upstream of its window
+        length = scene.x_max_mm - scene.x_min_mm + (cfg.lookahead_mm if cfg.deciders else 0.0)
         xs = np.asarray(items_sorted)[..., 0]
         need = buffer_ladder(max(window_items_needed(x, length) for x in xs) + 1)
         w = need if window_items is None else min(window_items, need)
@@ -256,7 +269,7 @@ def line_spec(scene: Scene, cfg: LineConfig, items_sorted=None, window_items: in
             span = max(cfg.base_x_mm[r] - cfg.base_x_mm[r + 1] for r in range(cfg.robots - 1)) + length
             wa = buffer_ladder(max(window_items_needed(x, span) for x in xs) + 1)
     return LineSpec(robots=cfg.robots, scope=cfg.scope, sharing=cfg.sharing, fallback=cfg.fallback,
-                    policies=cfg.policies, window_items=w, ahead_items=wa)
+                    policies=cfg.policies, window_items=w, ahead_items=wa, deciders=cfg.deciders)
 
 
 # ---------------------------------------------------------------------------------
@@ -418,7 +431,8 @@ def line_summary(scene: Scene, cfg: LineConfig, df: pd.DataFrame) -> dict[str, A
         "policies": list(cfg.policies), "orders": list(cfg.orders),
         "items": items, "picked": len(picked), "missed": len(missed),
         "picked_per_robot": [int(per.get(r, 0)) for r in range(k)],
-        "utilisation_per_robot": [round(float(busy.get(r, 0.0)) / t_end, 6) if t_end > 0 else 0.0 for r in range(k)],
+        "utilisation_per_robot": [round(min(1.0, float(busy.get(r, 0.0)) / t_end), 6) if t_end > 0 else 0.0
+                                  for r in range(k)],
         "missed_by_cause": {c: int(n) for c, n in missed["cause"].value_counts().items()} if len(missed) else {},
         "total_time_s": round(t_end, 6),
         "throughput_items_per_min": round(60.0 * len(picked) / t_end, 4) if t_end > 0 else 0.0,

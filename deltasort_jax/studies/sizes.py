@@ -36,6 +36,8 @@ SIZES: dict[str, dict[str, dict]] = {
         "han_oneshot": {"ns": (8, 12, 16, 20), "instances": {8: 1000, 12: 1000, 16: 200, 20: 16},
                         "ga_instances": 16, "ga_ns": (12, 20), "speed": 150.0, "windows": (5, 7, 9, 12), "planners": ("rollout", "beam")},
         "planners_decision": {"beats": 2},
+        "han_continuous": {"streams": 16, "beats": 30, "rates": (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0),
+                           "policies": ("FIFO", "nearest", "GRS", "rollout", "dp W=9"), "chunk": 16},
         "planners_paper": {"beats": 50, "speed": 7.0, "orders": ("bottom_to_top", "top_to_bottom"),
                            "planners": ("dp W=9", "rollout", "beam")},
         # the front end (issue 11): filter quality, tolerance, matching speed with the camera
@@ -65,6 +67,8 @@ SIZES: dict[str, dict[str, dict]] = {
         "han_oneshot": {"ns": (8,), "instances": 32, "ga_instances": 0, "speed": 150.0, "windows": (5,),
                         "planners": (), "policies": ("FIFO",)},
         "planners_decision": {"beats": 1},
+        "han_continuous": {"streams": 4, "beats": 8, "rates": (1.0, 4.0), "policies": ("FIFO", "nearest", "rollout"),
+                           "chunk": 4},
         "planners_paper": {"beats": 2, "speed": 7.0, "orders": ("bottom_to_top",), "planners": ("rollout",),
                            "policies": ()},
         "line": {"streams": 8, "beats": 6, "robots": (1, 2), "rules": ("beat", "free", "every_nth"), "iters": 3,
