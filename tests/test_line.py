@@ -259,3 +259,19 @@ def test_han_continuous_study_writes_and_renders(tmp_path):
     assert len(df) == 2 * 3 * 2 and (df.picked + df.missed == df["items"]).all()
     md = report_md(tmp_path)
     assert "| rollout | FIFO |" in md and (tmp_path / "figures" / "han_continuous.png").exists()
+
+
+def test_scene_toml_robots_and_line_tables(tmp_path, capsys):
+    path = tmp_path / "line.toml"
+    path.write_text('preset = "paper"\n\n[line]\nsharing = "quota"\nquota = [0.6, 0.4]\nscope = "window"\n\n'
+                    '[[robots]]\nbase_x_mm = 0.0\norder = "top_to_bottom"\n\n'
+                    '[[robots]]\nbase_x_mm = -900.0\npolicy = "fs"\n')
+    assert main(["line", "--scene", str(path), "--beats", "2", "--speed", "14", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["robots"] == 2 and out["base_x_mm"] == [0.0, -900.0] and out["sharing"] == "quota"
+    assert out["orders"] == ["top_to_bottom", "bottom_to_top"] and out["policies"] == ["greedy", "fs"]
+    assert main(["scene", "--scene", str(path), "--json"]) == 0  # the line tables are not scene parameters
+    capsys.readouterr()
+    path.write_text('preset = "paper"\n[line]\nsharing = "free"\ncolour = "red"\n')
+    assert main(["line", "--scene", str(path), "--beats", "2"]) == 2
+    assert "unknown [line] key 'colour'" in capsys.readouterr().err

@@ -79,7 +79,7 @@ def _render(s: dict, out_dir: Path) -> str:
         f"{_f(one['window'])} mm/s in the window scope, {_f(one['beat'])} mm/s in the beat scope "
         "(these streams are short: the 50-beat matching speed of one robot is lower, see Table 4).",
         "",
-        "| K | rule | median mm/s | 5-95 % | x one robot | of K x one robot |",
+        "| K | rule | median mm/s | 5-95 % | x one robot (same scope) | of K x one robot |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for d in s["matching_speed"].values():
@@ -92,7 +92,8 @@ def _render(s: dict, out_dir: Path) -> str:
         if k in best:
             b = best[k]
             verdict = "reached" if b["ratio_to_one"] >= need else "not reached"
-            goal.append(f"K = {k}: best rule `{b['rule']}`, {_f(b['ratio_to_one'])}x one robot (goal {need}x: {verdict})")
+            goal.append(f"K = {k}: best rule `{b['rule']}`, {_f(b['ratio_to_one'])}x the better single robot "
+                        f"(goal {need}x: {verdict})")
     if goal:
         lines += ["Goals: " + "; ".join(goal) + ".", ""]
     lines += ["**Robots needed against belt speed** (the fewest robots whose 5th-percentile matching speed reaches "

@@ -153,7 +153,8 @@ def _stats(ms: pd.DataFrame) -> dict:
         med = float(np.nanmedian(v))
         out[f"{k}:{rule}"] = {"robots": int(k), "rule": rule, "median": med, "p5": float(np.nanpercentile(v, 5)),
                               "p95": float(np.nanpercentile(v, 95)), "n": int(np.isfinite(v).sum()),
-                              "ratio_to_one": med / float(base), "of_k_times_one": med / (float(base) * k)}
+                              "ratio_to_one": med / float(base), "of_k_times_one": med / (float(base) * k),
+                              "ratio_to_best_one": med / float(max(v1, v1_beat))}
     return out
 
 
@@ -175,7 +176,8 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
     size = {**SIZES[profile_for(quick)]["line"], **(sizes or {})}
     robots, rules = tuple(size["robots"]), tuple(size["rules"])
     n_cfg = sum(1 for k in robots for r in rules if k > 1 or r in ("beat", "free"))
-    n_win = sum(1 for k in robots if k > 1) * len(rules) * (len(size["densities"]))
+    d_robots = tuple(k for k in robots if k <= size.get("density_max_robots", max(robots)))
+    n_win = sum(1 for k in d_robots for r in rules if k > 1 or r in ("beat", "free")) * len(size["densities"])
     steps = (n_cfg + n_win) * (size["iters"] + 2) + n_cfg
     with progress_bar(steps, "line", progress) as bar:
         ms = matching_speeds(sc, seed=seed, streams=size["streams"], beats=size["beats"], robots=robots, rules=rules,
@@ -193,7 +195,7 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
                 f = sc.item_density_per_m / float(d)  # the matching speed scales about as 1 / density
                 lo, hi = size["v1_bracket"]
                 dm = matching_speeds(sd, seed=seed, streams=size["density_streams"], beats=size["density_beats"],
-                                     robots=robots, rules=rules, iters=size["iters"], v1_bracket=(lo * f, hi * f),
+                                     robots=d_robots, rules=rules, iters=size["iters"], v1_bracket=(lo * f, hi * f),
                                      chunk=size["chunk"], bar=bar)
             med = dm.groupby(["robots", "rule"])["matching_speed_mm_s"].median().reset_index()
             for k, g in med[med.robots > 1].groupby("robots"):
@@ -212,11 +214,11 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
     for k in robots:
         cands = {key: d for key, d in st.items() if d["robots"] == k}
         top = max(cands.values(), key=lambda d: d["median"])
-        best[str(k)] = {"rule": top["rule"], "median": top["median"], "ratio_to_one": top["ratio_to_one"]}
+        best[str(k)] = {"rule": top["rule"], "median": top["median"], "ratio_to_one": top["ratio_to_best_one"]}
     summary = {
         "seed": seed, "sizes": {k: (list(v) if isinstance(v, tuple) else v) for k, v in size.items()},
         "single_robot_mm_s": {"window": v1, "beat": st["1:beat"]["median"]},
-        "matching_speed": st, "best_rule": best,
+        "matching_speed": st, "best_rule": best,  # ratio_to_one: against the better single robot
         "goals": {"k2_at_least_1.8x": best.get("2", {}).get("ratio_to_one", 0) >= 1.8 if "2" in best else None,
                   "k3_at_least_2.7x": best.get("3", {}).get("ratio_to_one", 0) >= 2.7 if "3" in best else None},
         "overload": ov.to_dict(orient="records"), "winners": winners.to_dict(orient="records"),
