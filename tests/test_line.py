@@ -275,3 +275,21 @@ def test_scene_toml_robots_and_line_tables(tmp_path, capsys):
     path.write_text('preset = "paper"\n[line]\nsharing = "free"\ncolour = "red"\n')
     assert main(["line", "--scene", str(path), "--beats", "2"]) == 2
     assert "unknown [line] key 'colour'" in capsys.readouterr().err
+
+
+def test_line_vision_one_robot_is_simulate_vision_and_two_robots_account_for_every_item(tmp_path, capsys):
+    a, b, c = tmp_path / "line.csv", tmp_path / "sim.csv", tmp_path / "two.csv"
+    assert main(["line", "--robots", "1", "--vision", "--beats", "3", "--speed", "7", "--events", str(a)]) == 0
+    assert main(["simulate", "--mode", "continuous", "--vision", "--beats", "3", "--speed", "7",
+                 "--events", str(b)]) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(a).drop(columns="robot"), pd.read_csv(b))
+    capsys.readouterr()
+    assert main(["line", "--robots", "2", "--vision", "--beats", "4", "--speed", "14", "--events", str(c),
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    df = pd.read_csv(c)
+    final = df[df.status.isin(["picked", "missed"])]
+    assert final.item.is_unique and len(final) == out["items"] == 240
+    assert set(df.robot) == {0, 1} and out["vision"] is True
+    assert main(["line", "--robots", "2", "--vision", "--scope", "window", "--beats", "2"]) == 2
+    assert "--vision runs a line in the beat scope" in capsys.readouterr().err

@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from ..engine.events import write_events_csv
+from ..engine.frontend import check_vision
 from ..engine.line import SCOPES, SHARING_RULES
 from ..engine.simulate import check_layout, check_run_size
 from ..engine.streams import check_stream
@@ -18,8 +19,8 @@ from ..planners.lookahead import LINE_PLANNERS, line_decider
 from ..runtime.frontend import PAPER_STREAM, stream_layouts_for_seeds
 from ..runtime.line import line_matching_speed, line_summary, line_tables, make_line, run_line_events
 from ..runtime.sweeps import check_seed
-from .args import add_stream_args, stream_spec
-from .core import add_scene_args, planner_config
+from .args import add_stream_args, add_vision_arg, stream_spec
+from .core import add_scene_args, planner_config, warn_lines
 
 DEFAULT_BEATS = 50
 MATCH_ITERS = 14
@@ -62,6 +63,13 @@ def cmd_line(args) -> int:
     if args.layout and spec != PAPER_STREAM:
         raise ValueError("--stream draws random layouts; it cannot be combined with --layout")
     cfg = line_config_from_args(args, scene, spec.kind)
+    if args.vision:
+        if cfg.scope != "beat":
+            raise ValueError("--vision runs a line in the beat scope (--scope beat); the window scope takes the "
+                             "true positions only")
+        if args.matching_speed:
+            raise ValueError("--matching-speed takes the true positions; run it without --vision")
+        warn_lines(check_vision(scene, spec, speed))
     if args.beats is not None and args.beats < 1:
         raise ValueError(f"--beats must be >= 1, got {args.beats}")
     check_output_file(args.events, "--events", inputs=(("--scene", args.scene), ("--layout", args.layout)))
@@ -88,12 +96,15 @@ def cmd_line(args) -> int:
         layout = layouts_at([speed])[0]
     t0 = time.perf_counter()
     dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
-    df = run_line_events(scene, cfg, layout, speed, lam=args.lam, dtype=dtype)
+    df = run_line_events(scene, cfg, layout, speed, lam=args.lam, dtype=dtype, vision=args.vision, seed=args.seed)
     wall = time.perf_counter() - t0
     if args.events:
         write_events_csv(args.events, df)
     summary = line_summary(scene, cfg, df)
     summary.update(belt_speed_mm_s=speed, stream=spec.label(), wall_s=round(wall, 3))
+    if args.vision:
+        summary.update(vision=True, pick_failed=int((df["status"] == "pick_failed").sum()),
+                       phantom=int((df["status"] == "phantom").sum()))
     if args.matching_speed:
         lo, hi = 0.5, 8.0
         while hi < scene.max_belt_speed_mm_s:
@@ -145,6 +156,7 @@ def register(sub) -> None:
     p.add_argument("--beats", type=int, default=None, help=f"beats of the stream (default {DEFAULT_BEATS})")
     p.add_argument("--seed", type=int, default=0, help="random stream seed (default 0)")
     add_stream_args(p)
+    add_vision_arg(p)
     p.add_argument("--layout", default=None, help="run a given stream (layout CSV, global frame)")
     p.add_argument("--events", default=None, help="write the event log CSV (with a robot column)")
     p.add_argument("--matching-speed", action="store_true",

@@ -96,9 +96,10 @@ def _tracks_to_boxes(tracks, p_box: int, n_boxes: int):
     return jnp.stack([x, y], axis=-1), avail, item, grip, valid
 
 
-def _item_outcome(x0, valid, det, tracks, box_item, ev, lost_t_tracks, params: Params):
+def _item_outcome(x0, valid, det, tracks, box_item, ev, lost_t_tracks, params: Params, loss_shift_mm=0.0):
     """Per true item (n,): cause (-1 placed) and loss time, from one stream's tracks
-    (``box_item`` (B, P) true item per box row) and the engine's events."""
+    (``box_item`` (B, P) true item per box row) and the engine's events; an item without a
+    given-up track is lost when it crosses ``x_min + loss_shift_mm``."""
     n = x0.shape[0]
     named, dets = item_tracks(x0, valid, det, tracks)
     status = ev.status  # (B, S)
@@ -114,7 +115,7 @@ def _item_outcome(x0, valid, det, tracks, box_item, ev, lost_t_tracks, params: P
     tseg = jnp.where(box_item >= 0, box_item, n).ravel()
     lt = jnp.where(jnp.isfinite(lost_t_tracks), lost_t_tracks, -jnp.inf).ravel()
     track_lost = jax.ops.segment_max(lt, tseg, num_segments=n + 1)[:n]
-    fallback = cross_time(x0, params)
+    fallback = cross_time(x0 - loss_shift_mm, params)
     lost = jnp.where(jnp.isfinite(track_lost), track_lost, fallback)
     lost = jnp.where(cause >= 0, lost, jnp.inf)
     return cause.astype(jnp.int32), lost
@@ -139,7 +140,7 @@ def _pooled_metrics(per_beat: dict, errors) -> dict:
 
 
 def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSizes, policy: str = "greedy",
-               mode: str = "single", unroll: int = 1) -> VisionResult:
+               mode: str = "single", unroll: int = 1, runner=None, loss_shift_mm=0.0) -> VisionResult:
     """One sensed run of a truth layout (pure; jit and vmap it).
 
     Args:
@@ -150,6 +151,11 @@ def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSi
         sizes: static :class:`deltasort_jax.engine.vision.VisionSizes` for N items per
             stream (single mode) or K N (continuous).
         policy, mode, unroll: as :func:`deltasort_jax.engine.simulate.simulate_run`.
+        runner: continuous mode: ``runner(tracks_xy, sensing, n_true) -> BeatResult`` runs the
+            boxes of tracks (default: one robot, :func:`simulate_run_sensed`; a line of
+            robots passes its own, :func:`deltasort_jax.engine.line.vision_line_run`).
+        loss_shift_mm: an item without a track is lost when it crosses ``x_min + loss_shift_mm``
+            (the last robot's window of a line; 0 for one robot).
     Returns:
         :class:`VisionResult`.
     """
@@ -186,9 +192,13 @@ def vision_run(key, layout_xy, params: Params, vp: VisionParams, sizes: VisionSi
     y0 = layout_xy[..., 1].reshape(-1)
     n_boxes = -(-sizes.track_capacity // m)
     det, tr, (xy, avail, item, grip, valid), metrics = sense(key, x0, y0, m, n_boxes)
-    res = simulate_run_sensed(xy, Sensing(avail, item, grip, valid, slots), k * n, params, policy, "continuous",
-                              unroll)
-    cause, lost = _item_outcome(x0, jnp.ones((k * n,), bool), det, tr, item, res.events, res.lost_t, params)
+    sensing = Sensing(avail, item, grip, valid, slots)
+    if runner is None:
+        res = simulate_run_sensed(xy, sensing, k * n, params, policy, "continuous", unroll)
+    else:
+        res = runner(xy, sensing, k * n)
+    cause, lost = _item_outcome(x0, jnp.ones((k * n,), bool), det, tr, item, res.events, res.lost_t, params,
+                                loss_shift_mm)
     return VisionResult(res, item, cause, lost, metrics, track_errors(x0, y0, tr))
 
 

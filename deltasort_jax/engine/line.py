@@ -37,8 +37,9 @@ import numpy as np
 
 from ..model.motion import cross_time, entry_time, move_duration, reachable
 from ..model.scene import Params, Scene, make_params
+from .frontend import vision_run
 from .policies import StepView, get_policy
-from .simulate import BeatResult, StepCarry, _moves, first_argmin, simulate_beat
+from .simulate import BeatResult, Sensing, StepCarry, _moves, first_argmin, simulate_beat
 
 SCOPES = ("beat", "window")
 SHARING_RULES = ("free", "every_nth", "quota", "lanes", "let_pass", "even_flow")
@@ -175,6 +176,72 @@ def simulate_line_beats(layout_xy, params: Params, lp: LineParams, spec: LineSpe
     p0 = jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k))
     (t, _), (res, robot) = jax.lax.scan(one_beat, (t0, p0), layout_xy)
     return LineBeats(result=res, robot=robot, t_free=t)
+
+
+def simulate_line_beats_sensed(tracks_xy, sense: Sensing, n_true: int, params: Params, lp: LineParams,
+                               spec: LineSpec) -> LineBeats:
+    """The beat scope on the front end's tracks: boxes of tracks (``tracks_xy`` (B, P, 2),
+    ``sense`` with (B, P) fields, as :func:`deltasort_jax.engine.simulate.simulate_run_sensed`
+    takes them) given to the robot free first, each filled by the one-robot sensed beat in
+    that robot's frame, with the true items already taken carried across boxes and robots.
+    K = 1 is ``simulate_run_sensed(..., mode="continuous")``."""
+    dtype = params.belt_speed_mm_s.dtype
+    tracks_xy = jnp.asarray(tracks_xy, dtype)
+    lp = jax.tree_util.tree_map(jnp.asarray, lp)
+    k = spec.robots
+    base = jnp.asarray(lp.base_x_mm, dtype)
+    distinct = tuple(dict.fromkeys(spec.policies))
+    branch = jnp.asarray([distinct.index(p) for p in spec.policies], jnp.int32)
+    p_tracks = tracks_xy.shape[1]
+
+    def one_box(carry, inputs):
+        t, p, taken = carry
+        xy, avail, item_of, grip, valid = inputs
+        r = first_argmin(t)[0]
+        b = base[r]
+        shift = jnp.stack([b, jnp.zeros((), dtype)])
+        local = jnp.where(valid[:, None], xy - shift, xy)  # padding rows stay far away
+        se = Sensing(avail, item_of, grip, valid, lp.slots_mm[r])
+        pr = params._replace(slots_mm=lp.slots_mm[r])
+
+        def run(policy):
+            return lambda: simulate_beat(local, pr, policy, t0=t[r], robot_xy=p[:, r],
+                                         priority=jnp.arange(p_tracks), sense=se, taken=taken)
+
+        res = (run(distinct[0])() if len(distinct) == 1
+               else jax.lax.switch(branch[r], [run(q) for q in distinct]))
+        ev = res.events._replace(pick_xy=res.events.pick_xy + shift, place_xy=res.events.place_xy + shift)
+        t = t.at[r].set(res.t_end_s + lp.box_change_s)
+        p = p.at[:, r].set(res.robot_xy)
+        return (t, p, res.taken), (res._replace(events=ev, robot_xy=res.robot_xy + shift, taken=None), r)
+
+    t0 = jnp.zeros((k,), dtype)
+    p0 = jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k))
+    taken0 = jnp.zeros((n_true,), bool)
+    (t, _, _), (res, robot) = jax.lax.scan(
+        one_box, (t0, p0, taken0), (tracks_xy, sense.avail_t, sense.item_of, sense.grip_ok, sense.valid))
+    return LineBeats(result=res, robot=robot, t_free=t)
+
+
+def vision_line_run(key, layout_xy, params: Params, lp: LineParams, vp, sizes, spec: LineSpec):
+    """A sensed run of a line in the beat scope (``docs/line.md``): the front end of
+    :func:`deltasort_jax.engine.frontend.vision_run` (camera, filter, tracks to boxes N at a
+    time), the boxes filled by :func:`simulate_line_beats_sensed`; an item without a track is
+    lost when it leaves the last robot's window. Returns ``(VisionResult, robot of each box)``."""
+    if spec.scope != "beat":
+        raise ValueError("--vision runs a line in the beat scope (--scope beat); the window scope takes the true "
+                         "positions only")
+    robots = {}
+
+    def runner(xy, sensing, n_true):
+        out = simulate_line_beats_sensed(xy, sensing, n_true, params, lp, spec)
+        robots["box"] = out.robot
+        return out.result
+
+    base = jnp.asarray(lp.base_x_mm, params.belt_speed_mm_s.dtype)
+    res = vision_run(key, layout_xy, params, vp, sizes, spec.policies[0], "continuous", runner=runner,
+                     loss_shift_mm=base[-1])
+    return res, robots["box"]
 
 
 # ---------------------------------------------------------------------------------

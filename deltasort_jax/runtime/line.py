@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 import tomllib
 
-from ..engine.events import EVENT_COLUMNS, events_frame
+from ..engine.events import EVENT_COLUMNS, events_frame, sensed_events_frame
 from ..engine.line import (
     MAX_ROBOTS,
     SCOPES,
@@ -34,10 +34,13 @@ from ..engine.line import (
     item_owners,
     simulate_line_beats,
     simulate_line_window,
+    vision_line_run,
     window_items_needed,
 )
 from ..engine.policies import check_policy, standalone_policies
+from ..engine.vision import vision_params, vision_sizes
 from ..model.scene import Scene, check_order, make_params
+from .frontend import camera_keys
 from .parallel import batch_apply
 
 LINE_COLUMNS = (*EVENT_COLUMNS[:2], "robot", *EVENT_COLUMNS[2:])
@@ -348,26 +351,33 @@ def _one_window(spec: LineSpec):
     return jax.jit(lambda items, params, lp: simulate_line_window(items, params, lp, spec))
 
 
+@functools.cache
+def _one_sensed(spec: LineSpec, sizes):
+    return jax.jit(lambda key, layout, params, lp, vp: vision_line_run(key, layout, params, lp, vp, sizes, spec))
+
+
 def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam: float | None = None,
-                    dtype=np.float32) -> pd.DataFrame:
+                    dtype=np.float32, vision: bool = False, seed: int = 0) -> pd.DataFrame:
     """The event log of one stream (``layout`` (nb, N, 2)): INTERFACES.md section 3 plus
     ``robot``; ``beat`` is the robot's box number; global frame; rows in time order (beat
     scope: box after box in the order they were opened, as ``simulate --mode continuous``)."""
     layout = np.asarray(layout, dtype)
     params = make_params(scene, cfg.orders[0], speed, lam, dtype=dtype)
     names = {r: (cfg.policies[r], cfg.orders[r]) for r in range(cfg.robots)}
-    if cfg.scope == "beat":
+    if vision:
+        spec = line_spec(scene, cfg)
+        n = layout.shape[0] * layout.shape[1]
+        sizes = vision_sizes(scene, n)
+        vres, robot_of_box = _one_sensed(spec, sizes)(camera_keys([seed])[0], layout, params,
+                                                       line_params(scene, cfg, None, dtype), vision_params(scene, dtype))
+        vres = jax.tree_util.tree_map(np.asarray, vres)
+        df = sensed_events_frame(vres, cfg.policies[0], cfg.orders[0], "continuous", scene.items_per_beat)
+        _robot_boxes(df, np.asarray(robot_of_box), cfg.robots)
+    elif cfg.scope == "beat":
         spec = line_spec(scene, cfg)
         res = jax.tree_util.tree_map(np.asarray, _one_beats(spec)(layout, params, line_params(scene, cfg, None, dtype)))
         df = events_frame(res.result, cfg.policies[0], cfg.orders[0])
-        robot_of_beat = np.asarray(res.robot)
-        df["robot"] = robot_of_beat[df["beat"].to_numpy()]
-        box_no = np.zeros(len(robot_of_beat), np.int64)
-        seen = np.zeros(cfg.robots, np.int64)
-        for i, r in enumerate(robot_of_beat):  # host side: the box number of each beat for its robot
-            box_no[i] = seen[r]
-            seen[r] += 1
-        df["beat"] = box_no[df["beat"].to_numpy()]
+        _robot_boxes(df, np.asarray(res.robot), cfg.robots)
     else:
         items, perm = sorted_stream(layout[None])
         owner = item_owners(items[0, :, 1], cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
@@ -382,6 +392,19 @@ def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam:
     df["policy"] = [names[r][0] for r in df["robot"]]
     df["order"] = [names[r][1] for r in df["robot"]]
     return df.reindex(columns=list(LINE_COLUMNS)).reset_index(drop=True)
+
+
+def _robot_boxes(df: pd.DataFrame, robot_of_beat: np.ndarray, robots: int) -> None:
+    """Beat scope: add the ``robot`` column (the robot that filled each row's box) and make
+    ``beat`` that robot's box number, in place."""
+    box_no = np.zeros(len(robot_of_beat), np.int64)
+    seen = np.zeros(robots, np.int64)
+    for i, r in enumerate(robot_of_beat):  # host side: the box number of each beat for its robot
+        box_no[i] = seen[r]
+        seen[r] += 1
+    beat = df["beat"].to_numpy(np.int64)
+    df["robot"] = robot_of_beat[beat]
+    df["beat"] = box_no[beat]
 
 
 def window_events_frame(res, perm, last_robot) -> pd.DataFrame:
