@@ -293,3 +293,15 @@ def test_line_vision_one_robot_is_simulate_vision_and_two_robots_account_for_eve
     assert set(df.robot) == {0, 1} and out["vision"] is True
     assert main(["line", "--robots", "2", "--vision", "--scope", "window", "--beats", "2"]) == 2
     assert "--vision runs a line in the beat scope" in capsys.readouterr().err
+
+
+def test_planners_continuous_study_writes_and_renders(tmp_path):
+    from deltasort_jax.report.planners_continuous import report_md  # noqa: PLC0415 -- the renderer, only here
+    from deltasort_jax.studies import planners_continuous  # noqa: PLC0415
+
+    out = planners_continuous.run(tmp_path, quick=True, progress=False,
+                                  sizes={"streams": 2, "beats": 2, "iters": 1,
+                                         "methods": ("FS (beat scope)", "rollout (window)")})
+    assert set(out["methods"]) == {"FS (beat scope)", "rollout (window)"}
+    md = report_md(tmp_path)
+    assert "| rollout (window) |" in md and "difference to FS" in md

@@ -7,7 +7,7 @@ The keys are the studies' step names (:data:`deltasort_jax.studies.reproduce.STU
 
 from __future__ import annotations
 
-from . import bounds, calibration, figures, han_continuous, lambda_search, line, vision
+from . import bounds, calibration, figures, han_continuous, lambda_search, line, planners_continuous, vision
 from . import planners as lookahead_planners
 
 SECTIONS = {
@@ -19,6 +19,7 @@ SECTIONS = {
     "han_oneshot": lookahead_planners.oneshot_md,
     "han_continuous": han_continuous.report_md,
     "planners_paper": lookahead_planners.paper_md,
+    "planners_continuous": planners_continuous.report_md,
     "planners_decision": lookahead_planners.decision_md,
     "line": line.report_md,
 }

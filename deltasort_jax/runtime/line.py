@@ -305,8 +305,13 @@ def _summary_kernel(spec: LineSpec) -> Callable:
 
 
 def run_line_batch(scene: Scene, cfg: LineConfig, layouts, speeds, *, lam: float | None = None,
-                   chunk: int = 64, devices: int | None = None, progress=None, dtype=np.float32) -> dict:
+                   chunk: int = 64, devices: int | None = None, progress=None, dtype=np.float32,
+                   min_chunk: int | None = None, min_items: int = 0, fast_compile: bool = False) -> dict:
     """Run B streams (``layouts`` (B, nb, N, 2), global frame) at ``speeds`` (B,) mm/s.
+
+    ``min_chunk`` (as :func:`batch_apply`'s), ``min_items`` (the window buffer holds at least
+    this many items; never fewer than the streams need) and ``fast_compile`` let a study
+    run streams of different sizes and densities through one compiled program.
 
     Returns:
         numpy arrays: ``picked_per_robot`` (B, K), ``busy_s`` (B, K), ``missed`` (B,),
@@ -322,13 +327,18 @@ def run_line_batch(scene: Scene, cfg: LineConfig, layouts, speeds, *, lam: float
     if cfg.scope == "beat":
         spec = line_spec(scene, cfg)
         out = batch_apply(_summary_kernel(spec), (layouts, speeds), (params, line_params(scene, cfg, None, dtype)),
-                          chunk_size=chunk, devices=devices, progress=progress)
+                          chunk_size=chunk, devices=devices, progress=progress, min_chunk=min_chunk,
+                          fast_compile=fast_compile)
     else:
         items, _ = sorted_stream(layouts)
         owner = item_owners(items[..., 1], cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
         spec = line_spec(scene, cfg, items)
+        if min_items > spec.window_items:
+            spec = dataclasses.replace(spec, window_items=buffer_ladder(min_items), ahead_items=max(
+                spec.ahead_items, buffer_ladder(min_items) if cfg.sharing == "let_pass" else spec.ahead_items))
         out = batch_apply(_summary_kernel(spec), (items, owner, speeds), (params, line_params(scene, cfg, None, dtype)),
-                          chunk_size=chunk, devices=devices, progress=progress)
+                          chunk_size=chunk, devices=devices, progress=progress, min_chunk=min_chunk,
+                          fast_compile=fast_compile)
     if np.any(out["overflow"]):
         raise RuntimeError("a line window held more items than its buffer (raise LineSpec.window_items)")
     out = {k: np.asarray(v) for k, v in out.items() if k != "overflow"}

@@ -2,7 +2,9 @@
 and sensed continuous runs beside perfect-sensing runs of the same streams.
 
 Timed, in one process and one run: (1) the camera and the location filter alone
-(:func:`deltasort_jax.runtime.frontend.filter_kernel`), (2) the engine's continuous
+(:func:`deltasort_jax.runtime.frontend.filter_kernel`; ``filter_s`` with the default
+per-detection scan, ``filter_frames_s`` with the frame-synchronous path, the same
+values), (2) the engine's continuous
 runs with perfect sensing (:func:`deltasort_jax.engine.simulate.simulate_run`) and (3)
 the whole sensed run (:func:`deltasort_jax.engine.frontend.vision_run`: camera, filter,
 engine on the tracks, outcome), each over the same ``streams`` streams of ``beats``
@@ -72,7 +74,7 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
 
     Returns:
         A JSON-able dict: ``streams``, ``beats``, ``items``; ``filter_s``,
-        ``streams_filtered_per_s``, ``items_filtered_per_s``; ``engine_s``,
+        ``streams_filtered_per_s``, ``items_filtered_per_s``, ``filter_frames_s``; ``engine_s``,
         ``engine_beats_per_s``; ``sensed_s``, ``sensed_beats_per_s``;
         ``front_end_share``; the misses of both runs; device and sizes.
     """
@@ -93,6 +95,8 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
     common = dict(chunk_size=chunk, min_chunk=chunk, devices=devices)
 
     t_filter, _ = _timed(lambda: batch_apply(filter_kernel(sizes), (layouts, keys, speeds, vp), **common), repeats)
+    t_frames, _ = _timed(lambda: batch_apply(filter_kernel(sizes, "frames"), (layouts, keys, speeds, vp), **common),
+                         repeats)
     t_engine, eng = _timed(lambda: batch_apply(_engine_fn(policy), (layouts,), (params,), **common), repeats)
     t_sensed, sen = _timed(lambda: batch_apply(_sensed_fn(policy, sizes), (layouts, keys, vp), (params,), **common),
                            repeats)
@@ -103,6 +107,7 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
         "frames_per_item": sizes.frames_per_item, "track_window": sizes.track_window,
         "track_capacity": sizes.track_capacity,
         "filter_s": t_filter, "streams_filtered_per_s": streams / t_filter, "items_filtered_per_s": streams * n / t_filter,
+        "filter_frames_s": t_frames,
         "engine_s": t_engine, "engine_beats_per_s": total_beats / t_engine,
         "sensed_s": t_sensed, "sensed_beats_per_s": total_beats / t_sensed,
         "front_end_share": (t_sensed - t_engine) / t_engine, "front_end_share_target": 0.3,

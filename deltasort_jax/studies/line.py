@@ -38,6 +38,9 @@ from .sizes import SIZES, profile_for
 SUMMARY = "line_summary.json"
 RULES = ("beat", "free", "every_nth", "every_nth_fallback", "quota", "lanes", "let_pass", "even_flow")
 OVERLOAD = 1.1
+# the window buffer every run of the study uses at least (the paper density's need, 241 items
+# in 800 mm, on the ladder: 384), so that the densities share compiled programs
+MIN_WINDOW_ITEMS = 257
 
 
 def rule_config(sc: Scene, rule: str, k: int):
@@ -63,7 +66,8 @@ def _bisect(sc: Scene, cfg, layouts, lo: float, hi: float, iters: int, chunk: in
     b = layouts.shape[0]
 
     def ok_at(v):
-        res = run_line_batch(sc, cfg, layouts, v, chunk=chunk)
+        # one program per configuration: fixed chunk width, and the buffer of the densest streams
+        res = run_line_batch(sc, cfg, layouts, v, chunk=chunk, min_chunk=chunk, min_items=MIN_WINDOW_ITEMS)
         bar.update(1)
         return res["missed"] == 0
 
@@ -112,7 +116,7 @@ def overload(sc: Scene, ms: pd.DataFrame, *, seed: int, streams: int, beats: int
         speed = OVERLOAD * float(med.loc[k].max())
         for rule in med.loc[k].index:
             cfg = rule_config(sc, rule, int(k))
-            res = run_line_batch(sc, cfg, layouts, speed, chunk=chunk)
+            res = run_line_batch(sc, cfg, layouts, speed, chunk=chunk, min_chunk=chunk, min_items=MIN_WINDOW_ITEMS)
             bar.update(1)
             items = float(res["items"].sum())
             util = np.nanmean(res["utilisation"], axis=0)

@@ -38,6 +38,7 @@ from . import (
     han_oneshot,
     lambda_search,
     line,
+    planners_continuous,
     planners_decision,
     planners_paper,
     vision,
@@ -95,6 +96,8 @@ STUDIES: tuple[Study, ...] = (
     Study("han_oneshot", _analysis(han_oneshot), "look-ahead planners: one-shot instances, one drop-off point"),
     Study("han_continuous", _analysis(han_continuous), "look-ahead planners: continuous runs, one drop-off point"),
     Study("planners_paper", _analysis(planners_paper), "look-ahead planners in the paper's scene (single beats)"),
+    Study("planners_continuous", _analysis(planners_continuous),
+          "look-ahead planners: matching speed in the paper's scene, across beat boundaries"),
     Study("planners_decision", _analysis(planners_decision), "look-ahead planners: decision time per pick"),
     Study("line", _analysis(line), "a line of robots: matching speed by rule and K, overload, winners"),
 )

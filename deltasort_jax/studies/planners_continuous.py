@@ -1,0 +1,104 @@
+"""Look-ahead study 3, continuous part: the planners' matching speed in the paper's scene.
+
+The paper's continuous setting (Table 4, the matching speed) has the robot fill one box per beat
+from that beat's items only (the beat scope). A look-ahead planner "may look across the beat
+boundary at items already known": here one robot may take any item of its window (the line's
+window scope with K = 1, ``docs/line.md``), deciding pick by pick with FS, GRS, ``rollout``
+(base FS, 4 candidates, 6 picks deep) or ``dp`` (W = 9, base FS), beside FS in the paper's own
+beat scope. For every stream (the paper's streams, ``PRNGKey(seed + i)``) the matching speed is
+the largest belt speed with no lost item (bisection, all streams at once); the summary gives the
+median and mean with 95 % intervals, and each method's paired difference to FS (beat scope),
+per stream, with its 95 % interval: a method beats FS when the whole interval is above 0.
+Writes ``planners_continuous.csv`` and ``planners_continuous_summary.json``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..files import atomic_write_csv, atomic_write_text, json_text
+from ..model.scene import Scene, load_scene
+from ..planners.lookahead import DPConfig, RolloutConfig, line_decider
+from ..runtime.line import make_line, run_line_batch
+from ..runtime.progress import progress_bar
+from ..runtime.sweeps import beats_for_seeds, check_seed
+from . import stats
+from .sizes import SIZES, profile_for
+
+SUMMARY = "planners_continuous_summary.json"
+REFERENCE = "FS (beat scope)"
+
+
+def methods() -> dict[str, tuple[str, str, tuple]]:
+    """Display name -> (scope, policy, deciders)."""
+    return {
+        REFERENCE: ("beat", "fs", ()),
+        "FS (window)": ("window", "fs", ()),
+        "GRS (window)": ("window", "greedy", ()),
+        "rollout (window)": ("window", "rollout", (("rollout", line_decider(
+            "rollout", RolloutConfig(base="fs", width=4, horizon=6))),)),
+        "dp W=9 (window)": ("window", "dp", (("dp", line_decider("dp", DPConfig(window=9, base="fs"))),)),
+    }
+
+
+def bisect(sc: Scene, cfg, layouts, lo: float, hi: float, iters: int, chunk: int, bar) -> np.ndarray:
+    """Per stream: the largest speed in [lo, hi] with no lost item (NaN: a loss at lo)."""
+    b = layouts.shape[0]
+
+    def ok_at(v):
+        res = run_line_batch(sc, cfg, layouts, v, chunk=chunk, min_chunk=chunk)
+        bar.update(1)
+        return res["missed"] == 0
+
+    low, high = np.full(b, lo), np.full(b, hi)
+    ok_lo, ok_hi = ok_at(low), ok_at(high)
+    for _ in range(iters):
+        mid = 0.5 * (low + high)
+        ok = ok_at(mid)
+        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
+    return np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
+
+
+def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=None, sizes: dict | None = None) -> dict:
+    """The study into ``out_dir`` (module docstring)."""
+    t0 = time.perf_counter()
+    seed = check_seed(seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = scene if isinstance(scene, Scene) else load_scene(scene)
+    size = {**SIZES[profile_for(quick)]["planners_continuous"], **(sizes or {})}
+    names = tuple(size["methods"])
+    table = methods()
+    lay = beats_for_seeds(np.arange(seed, seed + size["streams"]), sc, size["beats"], True, np.float32)
+    lo, hi = size["bracket"]
+    rows = []
+    speeds = {}
+    with progress_bar(len(names) * (size["iters"] + 2), "planners continuous", progress) as bar:
+        for name in names:
+            scope, policy, deciders = table[name]
+            cfg = make_line(sc, 1, scope=scope, policy=policy, deciders=deciders)
+            v = bisect(sc, cfg, lay, float(lo), float(hi), size["iters"], size["chunk"], bar)
+            speeds[name] = v
+            rows += [{"method": name, "stream": seed + i, "matching_speed_mm_s": float(v[i])} for i in range(v.size)]
+            atomic_write_csv(out / "planners_continuous.csv", pd.DataFrame(rows), float_format="%.6g")
+    res = {}
+    ref = speeds.get(REFERENCE)
+    for name, v in speeds.items():
+        ci = stats.mean_ci(v[np.isfinite(v)])
+        entry = {"median": float(np.nanmedian(v)), "mean": ci["mean"], "lo": ci["lo"], "hi": ci["hi"],
+                 "n": int(np.isfinite(v).sum())}
+        if ref is not None and name != REFERENCE:
+            ok = np.isfinite(v) & np.isfinite(ref)
+            d = stats.mean_ci(v[ok] - ref[ok])
+            entry["diff_to_fs"] = {"mean": d["mean"], "lo": d["lo"], "hi": d["hi"]}
+            entry["beats_fs"] = bool(np.isfinite(d["lo"]) and d["lo"] > 0)
+        res[name] = entry
+    summary = {"seed": seed, "sizes": {k: (list(v) if isinstance(v, tuple) else v) for k, v in size.items()},
+               "methods": res, "resolution_mm_s": (hi - lo) / 2 ** size["iters"],
+               "wall_s": round(time.perf_counter() - t0, 2)}
+    atomic_write_text(out / SUMMARY, json_text(summary, indent=1))
+    return {"methods": {k: v["median"] for k, v in res.items()}, "wall_s": summary["wall_s"]}
