@@ -79,12 +79,14 @@ def _render(s: dict, out_dir: Path) -> str:
         f"{_f(one['window'])} mm/s in the window scope, {_f(one['beat'])} mm/s in the beat scope "
         "(these streams are short: the 50-beat matching speed of one robot is lower, see Table 4).",
         "",
-        "| K | rule | median mm/s | 5-95 % | x one robot (same scope) | of K x one robot |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| K | rule | median mm/s | 5-95 % | x one robot (same scope) | of K x one robot | streams out of bracket |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for d in s["matching_speed"].values():
         lines.append(f"| {d['robots']} | {d['rule']} | {_f(d['median'])} | {_f(d['p5'])}-{_f(d['p95'])} | "
-                     f"{_f(d['ratio_to_one'])} | {100 * d['of_k_times_one']:.0f} % |")
+                     f"{_f(d['ratio_to_one'])} | {100 * d['of_k_times_one']:.0f} % | {d.get('out_of_bracket', 0)} |")
+    lines += ["", "(a stream out of the bisection's bracket counts as the bracket's end: below it, the lower end "
+              "is an upper bound of its matching speed)"]
     lines.append("")
     best = s["best_rule"]
     goal = []

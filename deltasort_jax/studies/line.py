@@ -94,12 +94,15 @@ def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, r
             if k == 1:
                 lo, hi = v1_bracket
             else:
-                lo, hi = 0.25 * k * v1, 1.3 * k * v1
+                lo, hi = 0.4 * k * v1, 1.3 * k * v1
             v = _bisect(sc, cfg, layouts, lo, hi, iters, chunk, bar)
             if k == 1 and rule == "free":
                 v1 = float(np.nanmedian(v))
-            rows += [{"robots": k, "rule": rule, "stream": seed + i, "matching_speed_mm_s": float(v[i]),
-                      "status": "ok" if np.isfinite(v[i]) and lo < v[i] < hi else "bracket"} for i in range(streams)]
+            # a stream that loses an item already at lo counts as lo (an upper bound), flagged
+            rows += [{"robots": k, "rule": rule, "stream": seed + i,
+                      "matching_speed_mm_s": float(v[i]) if np.isfinite(v[i]) else lo,
+                      "status": "below_bracket" if not np.isfinite(v[i]) else ("above_bracket" if v[i] >= hi else "ok")}
+                     for i in range(streams)]
             if out_csv is not None:  # finished configurations are kept if the study is interrupted
                 atomic_write_csv(out_csv, pd.DataFrame(rows), float_format="%.6g")
         if v1 is None:
@@ -156,6 +159,7 @@ def _stats(ms: pd.DataFrame) -> dict:
         base = v1_beat if rule == "beat" else v1
         med = float(np.nanmedian(v))
         out[f"{k}:{rule}"] = {"robots": int(k), "rule": rule, "median": med, "p5": float(np.nanpercentile(v, 5)),
+                              "out_of_bracket": int((g["status"] != "ok").sum()),
                               "p95": float(np.nanpercentile(v, 95)), "n": int(np.isfinite(v).sum()),
                               "ratio_to_one": med / float(base), "of_k_times_one": med / (float(base) * k),
                               "ratio_to_best_one": med / float(max(v1, v1_beat))}
