@@ -305,3 +305,20 @@ def test_planners_continuous_study_writes_and_renders(tmp_path):
     assert set(out["methods"]) == {"FS (beat scope)", "rollout (window)"}
     md = report_md(tmp_path)
     assert "| rollout (window) |" in md and "difference to FS" in md
+
+
+def test_line_runs_a_given_layout_file(tmp_path, capsys):
+    from deltasort_jax.model.layouts import write_layout_csv  # noqa: PLC0415
+
+    lay = np.asarray(random_beats(jax.random.PRNGKey(5), SCENE, 3, stream=True))
+    path = tmp_path / "layout.csv"
+    write_layout_csv(path, lay)
+    ev = tmp_path / "e.csv"
+    assert main(["line", "--robots", "2", "--scope", "window", "--layout", str(path), "--speed", "16",
+                 "--events", str(ev), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    df = pd.read_csv(ev)
+    assert out["items"] == 180 and set(df.item) == set(range(180))
+    picked = df[df.status == "picked"].set_index("item")
+    x0 = lay.reshape(-1, 2)[picked.index.to_numpy(), 0]
+    np.testing.assert_allclose(picked.pick_x_mm, x0 - 16.0 * picked.t_pick_s, atol=1e-3)  # the true position
