@@ -39,11 +39,13 @@ leaves a choice:
   ``lanes``: ``lanes[r-1] <= y < lanes[r]``.
 * A full box (``items_per_box`` picks) adds ``box_change_s`` to the robot's clock after the last
   place dwell; its position stays at the last slot; the next box fills the slots from the first.
-* ``let_pass`` (robots r < K - 1): candidate i is left when ``ahead < floor((leave - max(t,
-  t_{r+1})) / c)`` with ``leave = (x_local_{r+1}(i) - x_min) / v`` (when i crosses robot r + 1's
-  ``x_min``), ``t_{r+1}`` robot r + 1's clock as it stands (``inf`` once finished: then nothing
-  is left), ``c = pick_cycle_s`` and ``ahead`` the items j < i not taken with ``x_local_{r+1}(j)
-  - v t > x_min``. On a static belt (v = 0) nothing is left.
+* ``let_pass`` (robots r < K - 1): candidate i is left when ``flip > max(t, t_{r+1})`` with
+  ``flip = leave - (ahead + 1) c``, ``leave = (x_local_{r+1}(i) - x_min) / v`` (when i crosses
+  robot r + 1's ``x_min``), ``t_{r+1}`` robot r + 1's clock as it stands (``inf`` once finished:
+  then nothing is left), ``c = pick_cycle_s`` and ``ahead`` the items j < i not taken with
+  ``x_local_{r+1}(j) - v t > x_min``: robot r + 1 can still make ``ahead + 1`` picks before i
+  leaves. A robot whose candidates were all left waits until the earlier of the next entry and
+  the earliest ``flip`` of the items it left. On a static belt (v = 0) nothing is left.
 * ``even_flow`` (robots r < K - 1): the candidate of least ``2 g_prev g_next`` wins, the gaps
   from the item to the nearest untaken items *inside robot r's window* at the decision time
   (entered, not past ``x_min``) before and after it in x order; where there is none, its
@@ -414,14 +416,18 @@ def _simulate_window(items: np.ndarray, p: RefParams, base: list[float], pols, r
     def entered(r: int, i: int, t: float) -> bool:
         return xl[r][i] - v * t <= x_max or t >= entry[r][i]
 
+    def flip_time(r: int, i: int, t: float) -> float:
+        """let_pass: item i is left to robot r + 1 while t is before this time (-inf: not left):
+        ``leave - (ahead + 1) c``, where robot r + 1 can still make ahead + 1 picks."""
+        if v == 0.0 or not math.isfinite(clock[r + 1]):
+            return -math.inf
+        leave = (xl[r + 1][i] - x_min) / v
+        ahead = sum(1 for j in range(i) if not taken[j] and xl[r + 1][j] - v * t > x_min)
+        return leave - (ahead + 1) * cycle
+
     def left_downstream(r: int, i: int, t: float) -> bool:
         """let_pass: robot r leaves item i to robot r + 1."""
-        if v == 0.0 or not math.isfinite(clock[r + 1]):
-            return False
-        leave = (xl[r + 1][i] - x_min) / v
-        predicted = math.floor((leave - max(t, clock[r + 1])) / cycle)
-        ahead = sum(1 for j in range(i) if not taken[j] and xl[r + 1][j] - v * t > x_min)
-        return ahead < predicted
+        return flip_time(r, i, t) > max(t, clock[r + 1])
 
     def flow_cost(r: int, i: int, t: float) -> float:
         """even_flow: 2 g_prev g_next, the gaps to the nearest untaken items inside robot r's
@@ -452,11 +458,14 @@ def _simulate_window(items: np.ndarray, p: RefParams, base: list[float], pols, r
             if x_now - v * tau > x_min:
                 cands[i] = tau
         upstream = r < k - 1
+        flips = []
         if rule == "let_pass" and upstream:
+            flips = [flip_time(r, i, t) for i in cands if left_downstream(r, i, t)]
             cands = {i: tau for i, tau in cands.items() if not left_downstream(r, i, t)}
         if not cands:
+            # wait for the next item to enter, or (let_pass) until a left item is no longer left
             waits = [entry[r][i] for i in range(t_n) if not taken[i] and perm[r][i] and not entered(r, i, t)]
-            clock[r] = min(waits, default=math.inf)
+            clock[r] = min(waits + flips, default=math.inf)
             if not math.isfinite(clock[r]):
                 t_finish[r] = t
             continue

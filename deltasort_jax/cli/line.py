@@ -17,7 +17,7 @@ from ..model.layouts import random_beats, read_layout_csv
 from ..model.scene import load_scene, make_params
 from ..planners.lookahead import LINE_PLANNERS, line_decider
 from ..runtime.frontend import PAPER_STREAM, stream_layouts_for_seeds
-from ..runtime.line import line_matching_speed, line_summary, line_tables, make_line, run_line_events
+from ..runtime.line import line_matching_speed_auto, line_summary, line_tables, make_line, run_line_events
 from ..runtime.sweeps import check_seed
 from .args import add_stream_args, add_vision_arg, stream_spec
 from .core import add_scene_args, planner_config, warn_lines
@@ -46,11 +46,21 @@ def line_config_from_args(args, scene, stream_kind: str):
         kw.pop("base_x_mm", None)
     if args.fallback:
         kw["fallback"] = True
-    policies = [p or args.policy for p in pol_default] if pol_default and len(pol_default) == robots else None
-    orders = [o or args.order for o in ord_default] if ord_default and len(ord_default) == robots else None
+    rule_given = any(getattr(args, f) is not None for f in ("sharing", "quota", "lanes_y_mm")) or args.fallback
+    if kw.get("scope") is None and rule_given:
+        kw["scope"] = "window"  # a sharing rule acts in the window scope only
+    elif kw.get("scope") == "beat" and rule_given:
+        raise ValueError("--sharing, --quota, --lanes-y-mm and --fallback act in the window scope; "
+                         "drop --scope beat (in the beat scope a beat belongs to one box)")
+    # the command line over the scene file's robots over the defaults
+    policy, order = args.policy or "greedy", args.order or "bottom_to_top"
+    policies = orders = None
+    if pol_default and len(pol_default) == robots:
+        policies = [args.policy or p or "greedy" for p in pol_default]
+        orders = [args.order or o or "bottom_to_top" for o in ord_default]
     deciders = tuple((p, line_decider(p, planner_config(p, args, scene)))
-                     for p in dict.fromkeys(policies or [args.policy]) if p in LINE_PLANNERS)
-    return make_line(scene, robots, policy=args.policy, order=args.order, policies=policies, orders=orders,
+                     for p in dict.fromkeys(policies or [policy]) if p in LINE_PLANNERS)
+    return make_line(scene, robots, policy=policy, order=order, policies=policies, orders=orders,
                      stream_kind=stream_kind, deciders=deciders, **kw)
 
 
@@ -58,7 +68,7 @@ def cmd_line(args) -> int:
     scene = load_scene(args.scene)
     check_seed(args.seed)
     speed = scene.belt_speed_mm_s if args.speed is None else args.speed
-    make_params(scene, args.order, speed, args.lam)  # validate before any compilation
+    make_params(scene, args.order or "bottom_to_top", speed, args.lam)  # validate before any compilation
     spec = check_stream(stream_spec(args), scene, "continuous", speed)
     if args.layout and spec != PAPER_STREAM:
         raise ValueError("--stream draws random layouts; it cannot be combined with --layout")
@@ -106,13 +116,7 @@ def cmd_line(args) -> int:
         summary.update(vision=True, pick_failed=int((df["status"] == "pick_failed").sum()),
                        phantom=int((df["status"] == "phantom").sum()))
     if args.matching_speed:
-        lo, hi = 0.5, 8.0
-        while hi < scene.max_belt_speed_mm_s:
-            res = line_matching_speed(scene, cfg, layouts_at, 1, lo, hi, iters=0, lam=args.lam)
-            if res["status"][0] != "above_bracket":
-                break
-            hi *= 2.0
-        res = line_matching_speed(scene, cfg, layouts_at, 1, lo, hi, iters=MATCH_ITERS, lam=args.lam)
+        res = line_matching_speed_auto(scene, cfg, layouts_at, 1, lam=args.lam, iters=MATCH_ITERS)
         v = res["matching_speed_mm_s"][0]
         summary["matching_speed_mm_s"] = None if not np.isfinite(v) else round(float(v), 4)
         summary["matching_speed_status"] = str(res["status"][0])
@@ -142,15 +146,16 @@ def register(sub) -> None:
                    help=f"{' or '.join(SCOPES)}: which items a box may take (default beat for the paper stream, "
                         "window for the others)")
     p.add_argument("--box-change-s", type=float, default=None, help="time between a robot's boxes, s (default 0)")
-    p.add_argument("--policy", default="greedy",
-                   help="every robot's policy (default greedy), or a look-ahead planner (dp, rollout, beam; window scope)")
+    p.add_argument("--policy", default=None,
+                   help="every robot's policy (default: the scene's [[robots]] or greedy), or a look-ahead planner (dp, rollout, beam; window scope)")
     p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
     p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
     p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
     p.add_argument("--horizon", type=int, default=None,
                    help="rollout: base-policy picks simulated (default: to the end of the box); beam: levels")
     p.add_argument("--beam", type=int, default=None, help="beam: partial orders kept per level (default 4)")
-    p.add_argument("--order", default="bottom_to_top", help="every robot's placement order")
+    p.add_argument("--order", default=None,
+                   help="every robot's placement order (default: the scene's [[robots]] or bottom_to_top)")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
     p.add_argument("--lambda", dest="lam", type=float, default=None, help="cost weight (default: scene's)")
     p.add_argument("--beats", type=int, default=None, help=f"beats of the stream (default {DEFAULT_BEATS})")

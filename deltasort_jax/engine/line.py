@@ -91,8 +91,6 @@ class LineParams(NamedTuple):
     Fields:
         base_x_mm: (K,) robot r's shift along the belt, mm (decreasing).
         slots_mm: (K, M, 2) each robot's slots in its own frame, fill order.
-        quota: (K,) ``quota`` shares (sum 1).
-        lanes_y_mm: (max(K - 1, 1),) ``lanes`` boundaries (increasing).
         box_change_s: () time between boxes.
         pick_cycle_s: () ``let_pass``'s estimate of one pick cycle, s.
         owner: (T,) int32 the rule's owner of each item of the x-sorted stream (-1: any
@@ -102,8 +100,6 @@ class LineParams(NamedTuple):
 
     base_x_mm: Any
     slots_mm: Any
-    quota: Any
-    lanes_y_mm: Any
     box_change_s: Any
     pick_cycle_s: Any
     owner: Any = None
@@ -263,6 +259,7 @@ class LineRun(NamedTuple):
         steps: () decisions (picks and waits) taken.
         overflow: () bool, a window held more than ``window_items`` items (the run is
             not exact; raise W).
+        capped: () bool, the run reached its bound on decisions before every robot finished.
     """
 
     robot: Any
@@ -281,6 +278,7 @@ class LineRun(NamedTuple):
     owner: Any
     steps: Any
     overflow: Any
+    capped: Any = None
 
 
 class _WCarry(NamedTuple):
@@ -366,7 +364,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         params: :class:`Params` (belt speed, motion law, workspace in a robot's own frame).
         lp: :class:`LineParams`.
         spec: :class:`LineSpec` (``scope`` window).
-        max_steps: bound on decisions (default 4 T + 4 K + 16; reaching it sets ``overflow``).
+        max_steps: bound on decisions (default (2 K + 2) T + 4 K + 16; reaching it sets ``capped``).
     Returns:
         :class:`LineRun`.
     """
@@ -390,7 +388,8 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
     m_slots = lp.slots_mm.shape[1]
     distinct = tuple(dict.fromkeys(spec.policies))
     pol_of = jnp.asarray([distinct.index(p) for p in spec.policies], jnp.int32)
-    max_steps = 4 * n + 4 * k + 16 if max_steps is None else max_steps
+    # every robot may wake once per item that enters its window (let_pass: and once per flip)
+    max_steps = (2 * k + 2) * n + 4 * k + 16 if max_steps is None else max_steps
     inv_v = 1.0 / jnp.where(v > 0, v, 1.0)
 
     def allowed(r, o):
@@ -438,8 +437,12 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
             ahead = jnp.where(pos > 0, ahead_cum[jnp.clip(pos - 1, 0, wa - 1)], 0)
             overflow = overflow | jnp.any(cand & (pos > wa))
             leave = (xg - (params.x_min_mm + bn)) * inv_v
-            cap = jnp.floor((leave - jnp.maximum(t, c.t[rn])) / lp.pick_cycle_s)
-            left = (r < k - 1) & (ahead.astype(dtype) < cap)
+            # left iff robot r + 1 can make ahead + 1 picks before the item leaves its window:
+            # flip = leave - (ahead + 1) c > max(t, t_{r+1}); a robot that leaves items wakes at
+            # the earliest flip, when the first of them would no longer be left
+            flip = leave - (ahead.astype(dtype) + 1.0) * lp.pick_cycle_s
+            left = (r < k - 1) & (v > 0) & (flip > jnp.maximum(t, c.t[rn])) & cand
+            t_flip = jnp.min(jnp.where(left, flip, inf))
             cand = cand & ~left
 
         slot = lp.slots_mm[r, jnp.minimum(c.fill[r], m_slots - 1)]
@@ -475,6 +478,8 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         # no candidate: wait for the next item (not taken, rule permitting) to enter
         later = ok & (entry > t)
         t_next = jnp.minimum(jnp.min(jnp.where(later, entry, inf)), nxt_entry)
+        if spec.sharing == "let_pass" and k > 1:
+            t_next = jnp.minimum(t_next, t_flip)
         full = c.fill[r] + 1 >= m_slots
         t_new = jnp.where(has, t_done + jnp.where(full, lp.box_change_s, 0.0), t_next)
         at = jnp.where(has, item, n + pad)  # out of range: dropped
@@ -513,7 +518,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         robot=ri[:, 0], box=ri[:, 1], slot=ri[:, 2], t_start=rf[:, 0], t_pick=rf[:, 1], t_place=rf[:, 2],
         pick_xy=rf[:, 3:5], place_xy=rf[:, 5:7], pick_path=rf[:, 7], place_path=rf[:, 8],
         lost_t=jnp.where(lost, cross, inf), t_free=c.t_end, busy_s=c.busy, owner=owner, steps=c.steps,
-        overflow=c.overflow | (c.steps >= max_steps),
+        overflow=c.overflow, capped=jnp.isfinite(jnp.min(c.t)),
     )
 
 

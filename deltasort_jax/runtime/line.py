@@ -136,6 +136,16 @@ def make_line(scene: Scene, robots: int = 1, *, spacing_mm: float | None = None,
                          f"{length:g} mm (x_max_mm - x_min_mm) unless the scene's [line] allow_overlap = true")
     if sharing not in SHARING_RULES:
         raise ValueError(f"--sharing must be one of {', '.join(SHARING_RULES)}, got {sharing!r}")
+    for name, flag in (("fallback", fallback), ("allow_overlap", allow_overlap)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise ValueError(f"{name} must be true or false, got {flag!r}")
+    if fallback and sharing != "every_nth":
+        raise ValueError(f"--fallback applies to --sharing every_nth only, got --sharing {sharing}")
+    passes_on = sharing in ("quota", "let_pass") or (sharing == "every_nth" and fallback)
+    if allow_overlap and passes_on and robots > 1:
+        raise ValueError(f"allow_overlap = true does not work with --sharing {sharing}"
+                         f"{' --fallback' if fallback else ''}: these rules pass an item downstream once it has "
+                         "left its robot's window, which overlapping windows do not mean")
     if scope is None:
         scope = "beat" if stream_kind == "paper" else "window"
     if scope not in SCOPES:
@@ -178,9 +188,9 @@ def make_line(scene: Scene, robots: int = 1, *, spacing_mm: float | None = None,
     for o in ords:
         check_order(o)
     if not math.isfinite(box_change_s) or box_change_s < 0:
-        raise ValueError(f"box_change_s must be >= 0, got {box_change_s!r}")
+        raise ValueError(f"--box-change-s (box_change_s) must be a number >= 0 s, got {box_change_s!r}")
     if pick_cycle_s is not None and (not math.isfinite(pick_cycle_s) or pick_cycle_s <= 0):
-        raise ValueError(f"pick_cycle_s must be > 0, got {pick_cycle_s!r}")
+        raise ValueError(f"pick_cycle_s ([line] table) must be a number > 0 s, got {pick_cycle_s!r}")
     return LineConfig(robots=robots, base_x_mm=base, sharing=sharing, fallback=bool(fallback), quota=q,
                       lanes_y_mm=lanes, scope=scope, policies=pols, orders=ords, box_change_s=float(box_change_s),
                       pick_cycle_s=pick_cycle_s, allow_overlap=bool(allow_overlap), deciders=tuple(deciders),
@@ -237,13 +247,10 @@ def _slots(scene: Scene, cfg: LineConfig, dtype) -> np.ndarray:
 
 def line_params(scene: Scene, cfg: LineConfig, owner=None, dtype=np.float32) -> LineParams:
     """Traced :class:`LineParams` of a configuration (``owner`` (T,) or (B, T) for the window scope)."""
-    k = cfg.robots
     cycle = default_pick_cycle_s(scene) if cfg.pick_cycle_s is None else cfg.pick_cycle_s
-    lanes = list(cfg.lanes_y_mm or ()) + [0.0] * max(1 - len(cfg.lanes_y_mm or ()), 0)
     return LineParams(
         base_x_mm=np.asarray(cfg.base_x_mm, dtype), slots_mm=_slots(scene, cfg, dtype),
-        quota=np.asarray(cfg.quota if cfg.quota is not None else [1.0 / k] * k, dtype),
-        lanes_y_mm=np.asarray(lanes, dtype), box_change_s=np.asarray(cfg.box_change_s, dtype),
+        box_change_s=np.asarray(cfg.box_change_s, dtype),
         pick_cycle_s=np.asarray(cycle, dtype), owner=owner, lookahead_mm=np.asarray(cfg.lookahead_mm, dtype))
 
 
@@ -291,7 +298,7 @@ def _summary_kernel(spec: LineSpec) -> Callable:
         lost = jnp.where(jnp.isfinite(r.lost_t), r.lost_t, 0.0)
         return {"picked_per_robot": (onehot * filled[:, None]).sum(0), "busy_s": (onehot * busy[:, None]).sum(0),
                 "missed": r.misses.sum(), "total_time_s": jnp.maximum(r.t_end_s.max(), lost.max()),
-                "overflow": jnp.zeros((), bool)}
+                "overflow": jnp.zeros((), bool), "capped": jnp.zeros((), bool)}
 
     def window_fn(items, owner, v, params, lp):
         res = simulate_line_window(items, params._replace(belt_speed_mm_s=v), lp._replace(owner=owner), spec)
@@ -299,9 +306,18 @@ def _summary_kernel(spec: LineSpec) -> Callable:
         lost = jnp.isfinite(res.lost_t)
         return {"picked_per_robot": onehot.sum(0), "busy_s": res.busy_s, "missed": lost.sum(),
                 "total_time_s": jnp.maximum(res.t_free.max(), jnp.where(lost, res.lost_t, 0.0).max()),
-                "overflow": res.overflow}
+                "overflow": res.overflow, "capped": res.capped}
 
     return beats_fn if spec.scope == "beat" else window_fn
+
+
+def _check_run(overflow, capped) -> None:
+    """A window-scope run must not have overflowed its buffer or run out of decisions (both
+    are bugs, never silent)."""
+    if np.any(overflow):
+        raise RuntimeError("a line window held more items than its buffer (LineSpec.window_items)")
+    if np.any(capped):
+        raise RuntimeError("a line run reached its bound on decisions before every robot finished")
 
 
 def run_line_batch(scene: Scene, cfg: LineConfig, layouts, speeds, *, lam: float | None = None,
@@ -339,12 +355,11 @@ def run_line_batch(scene: Scene, cfg: LineConfig, layouts, speeds, *, lam: float
         out = batch_apply(_summary_kernel(spec), (items, owner, speeds), (params, line_params(scene, cfg, None, dtype)),
                           chunk_size=chunk, devices=devices, progress=progress, min_chunk=min_chunk,
                           fast_compile=fast_compile)
-    if np.any(out["overflow"]):
-        raise RuntimeError("a line window held more items than its buffer (raise LineSpec.window_items)")
-    out = {k: np.asarray(v) for k, v in out.items() if k != "overflow"}
+    _check_run(out["overflow"], out["capped"])
+    out = {k: np.asarray(v) for k, v in out.items() if k not in ("overflow", "capped")}
     out["items"] = np.full(b, layouts.shape[1] * layouts.shape[2])
     total = np.where(out["total_time_s"] > 0, out["total_time_s"], np.nan)
-    out["utilisation"] = out["busy_s"] / total[:, None]
+    out["utilisation"] = np.minimum(out["busy_s"] / total[:, None], 1.0)  # float32 sums can pass 1 by ulps
     return out
 
 
@@ -383,6 +398,14 @@ def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam:
         vres = jax.tree_util.tree_map(np.asarray, vres)
         df = sensed_events_frame(vres, cfg.policies[0], cfg.orders[0], "continuous", scene.items_per_beat)
         _robot_boxes(df, np.asarray(robot_of_box), cfg.robots)
+        if cfg.robots > 1:  # (one robot: simulate's convention, the layout's beat)
+            # an item no track named was offered to no box: it is lost at the last robot's window
+            tracked = np.zeros(n, bool)
+            tracked[vres.track_item[vres.track_item >= 0]] = True
+            orphan = (df["status"] == "missed").to_numpy() & ~tracked[df["item"].to_numpy()]
+            df["beat"] = df["beat"].astype("Int64")
+            df.loc[orphan, "robot"] = cfg.robots - 1
+            df.loc[orphan, "beat"] = pd.NA
     elif cfg.scope == "beat":
         spec = line_spec(scene, cfg)
         res = jax.tree_util.tree_map(np.asarray, _one_beats(spec)(layout, params, line_params(scene, cfg, None, dtype)))
@@ -394,10 +417,8 @@ def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam:
         spec = line_spec(scene, cfg, items)
         res = jax.tree_util.tree_map(np.asarray, _one_window(spec)(items[0], params,
                                                                     line_params(scene, cfg, owner, dtype)))
-        if bool(res.overflow):
-            raise RuntimeError("a line window held more items than its buffer")
-        restricted = cfg.sharing == "lanes" or (cfg.sharing == "every_nth" and not cfg.fallback)
-        last = np.asarray(res.owner) if restricted else np.full(len(perm[0]), cfg.robots - 1)
+        _check_run(res.overflow, res.capped)
+        last = np.full(len(perm[0]), cfg.robots - 1) if spec.last_taker() else np.asarray(res.owner)
         df = window_events_frame(res, perm[0], last)
     df["policy"] = [names[r][0] for r in df["robot"]]
     df["order"] = [names[r][1] for r in df["robot"]]
@@ -472,27 +493,20 @@ def line_summary(scene: Scene, cfg: LineConfig, df: pd.DataFrame) -> dict[str, A
     }
 
 
-def line_matching_speed(scene: Scene, cfg: LineConfig, layouts_at: Callable[[np.ndarray], np.ndarray],
-                        n_streams: int, lo: float, hi: float, iters: int = 12, *, lam: float | None = None,
-                        chunk: int = 64, devices: int | None = None, progress=None) -> dict[str, np.ndarray]:
-    """The line's matching speed per stream: the largest belt speed with no lost item
-    (a bisection with a fixed number of steps, all streams at once, as for one robot:
-    :func:`deltasort_jax.studies.matching_speed.bisect_matching_speed`).
+def bisect_speed(ok_at: Callable[[np.ndarray], np.ndarray], n: int, lo: float, hi: float,
+                 iters: int) -> dict[str, np.ndarray]:
+    """Per stream, the largest belt speed in ``[lo, hi]`` at which ``ok_at(speeds (n,)) -> (n,)
+    bool`` holds (no lost item): a bisection with a fixed number of steps, every stream at once
+    (one batched run per step), as for one robot
+    (:func:`deltasort_jax.studies.matching_speed.bisect_matching_speed`).
 
-    Args:
-        layouts_at: speeds (B,) -> layouts (B, nb, N, 2) (a Poisson stream's gaps depend on
-            the speed; the paper's do not).
     Returns:
-        ``matching_speed_mm_s`` (B,) (NaN below the bracket, ``hi`` above it), ``status``.
+        ``matching_speed_mm_s`` (n,) (NaN where ``ok_at(lo)`` fails, ``hi`` where ``ok_at(hi)``
+        holds), ``low_mm_s``, ``high_mm_s`` (the final bracket) and ``status``
+        (``ok``, ``below_bracket``, ``above_bracket``).
     """
-    def ok_at(v):
-        res = run_line_batch(scene, cfg, layouts_at(v), v, lam=lam, chunk=chunk, devices=devices)
-        if progress is not None:
-            progress(1)
-        return res["missed"] == 0
-
-    low = np.full(n_streams, float(lo))
-    high = np.full(n_streams, float(hi))
+    low = np.full(n, float(lo))
+    high = np.full(n, float(hi))
     ok_lo, ok_hi = ok_at(low), ok_at(high)
     for _ in range(iters):
         mid = 0.5 * (low + high)
@@ -501,3 +515,47 @@ def line_matching_speed(scene: Scene, cfg: LineConfig, layouts_at: Callable[[np.
     status = np.where(~ok_lo, "below_bracket", np.where(ok_hi, "above_bracket", "ok"))
     speed = np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
     return {"matching_speed_mm_s": speed, "low_mm_s": low, "high_mm_s": high, "status": status}
+
+
+def line_matching_speed(scene: Scene, cfg: LineConfig, layouts_at: Callable[[np.ndarray], np.ndarray],
+                        n_streams: int, lo: float, hi: float, iters: int = 12, *, lam: float | None = None,
+                        chunk: int = 64, devices: int | None = None, progress=None,
+                        **batch_kw) -> dict[str, np.ndarray]:
+    """The line's matching speed per stream: the largest belt speed with no lost item
+    (:func:`bisect_speed` over :func:`run_line_batch`).
+
+    Args:
+        layouts_at: speeds (B,) -> layouts (B, nb, N, 2) (a Poisson stream's gaps depend on
+            the speed; the paper's do not).
+        progress: called with 1 after every batched run.
+        batch_kw: more keywords of :func:`run_line_batch` (``min_chunk``, ``min_items``).
+    Returns:
+        as :func:`bisect_speed`.
+    """
+    def ok_at(v):
+        res = run_line_batch(scene, cfg, layouts_at(v), v, lam=lam, chunk=chunk, devices=devices, **batch_kw)
+        if progress is not None:
+            progress(1)
+        return res["missed"] == 0
+
+    return bisect_speed(ok_at, n_streams, lo, hi, iters)
+
+
+MATCH_START_MM_S = 8.0  # the first upper end of the automatic bracket (doubled until a loss)
+MATCH_LOW_MM_S = 0.5
+
+
+def line_matching_speed_auto(scene: Scene, cfg: LineConfig, layouts_at: Callable[[np.ndarray], np.ndarray],
+                             n_streams: int, *, iters: int = 14, lam: float | None = None,
+                             **kw) -> dict[str, np.ndarray]:
+    """:func:`line_matching_speed` with its bracket found first: the upper end starts at
+    :data:`MATCH_START_MM_S` and doubles (capped at the scene's ``max_belt_speed_mm_s``) until
+    every stream loses an item there; the lower end is :data:`MATCH_LOW_MM_S`."""
+    top = float(scene.max_belt_speed_mm_s)
+    hi = min(MATCH_START_MM_S, top)
+    while hi < top:
+        res = run_line_batch(scene, cfg, layouts_at(np.full(n_streams, hi)), np.full(n_streams, hi), lam=lam)
+        if np.all(res["missed"] > 0):
+            break
+        hi = min(2.0 * hi, top)
+    return line_matching_speed(scene, cfg, layouts_at, n_streams, MATCH_LOW_MM_S, hi, iters, lam=lam, **kw)

@@ -58,7 +58,8 @@ def _beats_fn(spec):
 def _window_fn(spec):
     def fn(items, owner, params, lp):
         r = simulate_line_window(items, params, lp._replace(owner=owner), spec)
-        return {"missed": jnp.isfinite(r.lost_t).sum(), "decisions": r.steps, "overflow": r.overflow}
+        return {"missed": jnp.isfinite(r.lost_t).sum(), "decisions": r.steps, "picks": (r.robot >= 0).sum(),
+                "overflow": r.overflow | r.capped}
 
     return fn
 
@@ -111,7 +112,7 @@ def bench_line(scene, *, robots: int = 3, streams: int = DEFAULT_STREAMS, boxes:
     lp_w = line_params(scene, win_cfg, None, np.float32)
     t_win, out_w = _timed(lambda: batch_apply(_window_fn(spec_w), (items, owner), (params, lp_w), **common), repeats)
     if np.any(out_w["overflow"]):
-        raise RuntimeError("a line window overflowed its buffer")
+        raise RuntimeError("a line window overflowed its buffer or ran out of decisions")
     d1 = float(np.sum(out1["decisions"]))
     db = float(np.sum(out_b["decisions"]))
     dw = float(np.sum(out_w["decisions"]))
@@ -123,6 +124,7 @@ def bench_line(scene, *, robots: int = 3, streams: int = DEFAULT_STREAMS, boxes:
         "single_s": t_single, "single_decisions": int(d1), "single_decisions_per_s": single_rate,
         "line_beat_s": t_beat, "line_beat_decisions": int(db), "line_beat_decisions_per_s": beat_rate,
         "line_window_s": t_win, "line_window_decisions": int(dw), "line_window_decisions_per_s": win_rate,
+        "line_window_picks_per_s": float(np.sum(out_w["picks"])) / t_win,
         "line_cost_ratio_beat": single_rate / beat_rate, "line_cost_ratio_window": single_rate / win_rate,
         "line_cost_ratio_target": 2.0,
         "missed_single": int(np.sum(out1["missed"])), "missed_line_beat": int(np.sum(out_b["missed"])),

@@ -30,7 +30,7 @@ import pandas as pd
 
 from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.scene import Scene, load_scene
-from ..runtime.line import make_line, run_line_batch
+from ..runtime.line import line_matching_speed, make_line, run_line_batch
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import beats_for_seeds, check_seed
 from .sizes import SIZES, profile_for
@@ -60,26 +60,6 @@ def rule_config(sc: Scene, rule: str, k: int):
     return make_line(sc, k, scope="window", sharing=rule)
 
 
-def _bisect(sc: Scene, cfg, layouts, lo: float, hi: float, iters: int, chunk: int, bar) -> np.ndarray:
-    """Per stream: the largest speed in [lo, hi] with no lost item (NaN if one is lost at lo;
-    hi if none at hi). All streams at once: one batched run per step."""
-    b = layouts.shape[0]
-
-    def ok_at(v):
-        # one program per configuration: fixed chunk width, and the buffer of the densest streams
-        res = run_line_batch(sc, cfg, layouts, v, chunk=chunk, min_chunk=chunk, min_items=MIN_WINDOW_ITEMS)
-        bar.update(1)
-        return res["missed"] == 0
-
-    low, high = np.full(b, lo), np.full(b, hi)
-    ok_lo, ok_hi = ok_at(low), ok_at(high)
-    for _ in range(iters):
-        mid = 0.5 * (low + high)
-        ok = ok_at(mid)
-        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
-    return np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
-
-
 def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, rules, iters: int, v1_bracket,
                     chunk: int, bar, out_csv: Path | None = None) -> pd.DataFrame:
     """Part 1 (and part 3's data at another density): one row per (K, rule, stream)."""
@@ -95,7 +75,10 @@ def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, r
                 lo, hi = v1_bracket
             else:
                 lo, hi = 0.4 * k * v1, 1.3 * k * v1
-            v = _bisect(sc, cfg, layouts, lo, hi, iters, chunk, bar)
+            # one program per configuration: fixed chunk width, and the buffer of the densest streams
+            v = line_matching_speed(sc, cfg, lambda _v: layouts, streams, lo, hi, iters, chunk=chunk,
+                                    progress=bar.update, min_chunk=chunk,
+                                    min_items=MIN_WINDOW_ITEMS)["matching_speed_mm_s"]
             if k == 1 and rule == "free":
                 v1 = float(np.nanmedian(v))
             # a stream that loses an item already at lo counts as lo (an upper bound), flagged

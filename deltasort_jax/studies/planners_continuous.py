@@ -23,7 +23,7 @@ import pandas as pd
 from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.scene import Scene, load_scene
 from ..planners.lookahead import DPConfig, RolloutConfig, line_decider
-from ..runtime.line import make_line, run_line_batch
+from ..runtime.line import line_matching_speed, make_line
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import beats_for_seeds, check_seed
 from . import stats
@@ -45,24 +45,6 @@ def methods() -> dict[str, tuple[str, str, tuple]]:
     }
 
 
-def bisect(sc: Scene, cfg, layouts, lo: float, hi: float, iters: int, chunk: int, bar) -> np.ndarray:
-    """Per stream: the largest speed in [lo, hi] with no lost item (NaN: a loss at lo)."""
-    b = layouts.shape[0]
-
-    def ok_at(v):
-        res = run_line_batch(sc, cfg, layouts, v, chunk=chunk, min_chunk=chunk)
-        bar.update(1)
-        return res["missed"] == 0
-
-    low, high = np.full(b, lo), np.full(b, hi)
-    ok_lo, ok_hi = ok_at(low), ok_at(high)
-    for _ in range(iters):
-        mid = 0.5 * (low + high)
-        ok = ok_at(mid)
-        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
-    return np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
-
-
 def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=None, sizes: dict | None = None) -> dict:
     """The study into ``out_dir`` (module docstring)."""
     t0 = time.perf_counter()
@@ -81,7 +63,9 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
         for name in names:
             scope, policy, deciders = table[name]
             cfg = make_line(sc, 1, scope=scope, policy=policy, deciders=deciders)
-            v = bisect(sc, cfg, lay, float(lo), float(hi), size["iters"], size["chunk"], bar)
+            v = line_matching_speed(sc, cfg, lambda _v: lay, lay.shape[0], float(lo), float(hi), size["iters"],
+                                    chunk=size["chunk"], progress=bar.update,
+                                    min_chunk=size["chunk"])["matching_speed_mm_s"]
             speeds[name] = v
             rows += [{"method": name, "stream": seed + i, "matching_speed_mm_s": float(v[i])} for i in range(v.size)]
             atomic_write_csv(out / "planners_continuous.csv", pd.DataFrame(rows), float_format="%.6g")
