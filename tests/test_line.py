@@ -82,17 +82,31 @@ def _engine(cfg, items, speeds, box=BOX):
 @pytest.mark.parametrize("case", list(RULES))
 def test_engine_matches_the_reference_on_100_streams(case):
     cfg = make_line(SCENE, 3, scope="window", box_change_s=0.2, **RULES[case])
-    items = _streams(list(RULES).index(case))
-    speeds = np.random.default_rng(7).uniform(40.0, 300.0, N_STREAMS)
+    _compare(cfg, case, _streams(list(RULES).index(case)), np.random.default_rng(7).uniform(40.0, 300.0, N_STREAMS))
+
+
+@pytest.mark.parametrize("k, policies, rule", [
+    (2, ("fs", "greedy"), dict(sharing="free")),
+    (4, ("greedy", "greedy_nc", "fs", "greedy"), dict(sharing="every_nth", fallback=True)),
+    (2, ("greedy_nc", "fs"), dict(sharing="let_pass")),
+])
+def test_engine_matches_the_reference_for_other_robot_counts_and_mixed_policies(k, policies, rule):
+    cfg = make_line(SCENE, k, scope="window", box_change_s=0.1, policies=policies, orders=("bottom_to_top",) * k,
+                    **rule)
+    _compare(cfg, f"K={k} {rule}", _streams(10 + k, b=50), np.random.default_rng(k).uniform(40.0, 300.0, 50))
+
+
+def _compare(cfg, case, items, speeds):
     eng = _engine(cfg, items, speeds)
+    base = list(cfg.base_x_mm)
     lost_total = 0
-    for s in range(N_STREAMS):
+    for s in range(items.shape[0]):
         params = make_params(SCENE, "bottom_to_top", float(speeds[s]), dtype=np.float64)
         params = params._replace(slots_mm=params.slots_mm[:BOX])
-        ref = simulate_line_reference(items[s], params, base_x_mm=list(BASE3), scope="window",
+        ref = simulate_line_reference(items[s], params, base_x_mm=base, scope="window",
                                       sharing=cfg.sharing, fallback=cfg.fallback, quota=cfg.quota,
-                                      lanes_y_mm=cfg.lanes_y_mm, box_change_s=0.2, policies=("greedy",),
-                                      scene=SCENE)
+                                      lanes_y_mm=cfg.lanes_y_mm, box_change_s=cfg.box_change_s,
+                                      policies=cfg.policies, scene=SCENE)
         msg = f"{case} stream {s} at {speeds[s]:.1f} mm/s"
         np.testing.assert_array_equal(eng.robot[s], ref.robot, err_msg=msg)
         np.testing.assert_array_equal(eng.box[s], ref.box, err_msg=msg)
@@ -304,7 +318,7 @@ def test_planners_continuous_study_writes_and_renders(tmp_path):
                                          "methods": ("FS (beat scope)", "rollout (window)")})
     assert set(out["methods"]) == {"FS (beat scope)", "rollout (window)"}
     md = report_md(tmp_path)
-    assert "| rollout (window) |" in md and "difference to FS" in md
+    assert "| rollout (window) |" in md and "minus FS (beat scope)" in md
 
 
 def test_line_runs_a_given_layout_file(tmp_path, capsys):

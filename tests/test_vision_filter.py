@@ -287,3 +287,43 @@ def test_controller_order__is_frame_then_x_then_index(case):
     order, x = jax.jit(V.controller_order)(det, _vp(detect_sigma_mm=0.0))
     np.testing.assert_array_equal(np.asarray(order), _order_oracle(frame, detected, bx))
     np.testing.assert_array_equal(np.asarray(x), np.where(detected, bx, np.inf)[np.asarray(order)])
+
+
+# ---------------------------------------------------------------------------------
+# the frame-synchronous path equals the per-detection scan bit for bit
+# ---------------------------------------------------------------------------------
+@functools.partial(jax.jit, static_argnames=("sizes",))
+def _both_paths(keys, x0, y0, valid, v, vp, sizes):
+    def one(key, x0, y0, valid, v, vp):
+        det = V.camera_frames(key, x0, y0, valid, v, vp, sizes)
+        fallback = V._frame_assign(det, vp, sizes, V.filter_bands(sizes))[3]
+        return (V.location_filter(det, vp, sizes, method="frames"), V.location_filter(det, vp, sizes, method="scan"),
+                fallback)
+    return jax.vmap(one)(keys, x0, y0, valid, v, vp)
+
+
+@pytest.mark.parametrize("window, trigger", [(256, 40.0), (64, 10.0)])
+def test_filter__frames_path_equals_the_scan_bit_for_bit(window, trigger):
+    # 8 streams per case, noise, tolerance (up to well beyond the item spacing) and
+    # detection probability drawn per stream; the smaller window (and 18 frames per
+    # item) also exercises the eviction checks and the fallback to the scan
+    rng = np.random.default_rng(window)
+    scene = SCENE.replace(camera_trigger_mm=trigger)
+    sizes = V.vision_sizes(scene, N, track_window=window, track_capacity=N * V.frames_per_item(scene))
+    b = 8
+    vps = [V.vision_params(scene.replace(detect_sigma_mm=float(s), filter_tol_mm=float(t), detect_prob=float(p)),
+                           np.float64)
+           for s, t, p in zip(rng.choice([0.0, 0.5, 3.0, 8.0, 20.0], b), rng.choice([0.0, 0.5, 4.0, 8.0, 25.0, 40.0], b),
+                              rng.uniform(0.3, 1.0, b), strict=True)]
+    vp = jax.tree.map(lambda *a: np.stack(a), *vps)
+    streams = [_stream(int(s), length_mm=float(rng.choice([150.0, 400.0, 600.0]))) for s in rng.integers(0, 1 << 16, b)]
+    x0, y0, valid = (np.stack([s[i] for s in streams]) for i in range(3))
+    fast, ref, fallback = _np(_both_paths(jax.random.split(jax.random.key(window), b), x0, y0, valid,
+                                          rng.uniform(1.0, 500.0, b), vp, sizes))
+    for name in V.Tracks._fields:
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+    assert (ref.window_misses > 0).any() if window == 64 else not ref.window_misses.any()
+    assert (~fallback).sum() >= 4 and (fallback.any() if window == 64 else True)  # both paths taken
+    with pytest.raises(ValueError, match="method"):
+        V.location_filter(V.camera_frames(jax.random.key(0), x0[0], y0[0], valid[0], 50.0, vps[0], sizes), vps[0],
+                          sizes, method="bogus")

@@ -357,7 +357,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
     window of the stream holds, + 1). Otherwise ``overflow`` is set, never silently.
     (A buffer that starts at the first *untaken* item was tried: in the paper scene the
     robots carry a backlog of up to a whole window of untaken items, so it needed the same
-    W and cost 25 % more.)
+    W and was slower.)
 
     Args:
         items_xy: (T, 2) the stream, global frame at t = 0, sorted by x ascending.

@@ -31,9 +31,9 @@ are a ``lax.while_loop`` over the whole batch; the acceptance rate of the first
 round is returned by :func:`draw_stream_stats` (documented in the README).
 
 A continuous stream (``stream=True``) starts at ``x_max - L`` with ``L`` its first beat's
-length (``N / density``; the paper's ``L_beat``), but never downstream of the workspace's
-middle: a sparse stream (``L`` over half the workspace, e.g. a Poisson stream of one
-item per second at 150 mm/s) would otherwise put items past ``x_min`` at t = 0, lost
+length (``N / density``; the paper's ``L_beat``); a sparse stream whose ``L`` is longer than
+the workspace (e.g. a Poisson stream of one item per second at 150 mm/s) starts at the
+workspace's middle instead, which would otherwise put items past ``x_min`` at t = 0, lost
 before the run starts.
 
 Single beats (``stream=False``) are independent scenes, each inside the
@@ -215,8 +215,8 @@ def draw_stream_stats(key, scene: Scene, n_beats: int, spec: StreamSpec | None =
     density = density_of(spec, scene, speed)
     beat_len = n / (density / 1000.0)
     x_lo = scene.x_max_mm - (scene.beat_length_mm if spec.kind == "paper" else beat_len)
-    if stream:  # a sparse stream's first beat longer than the workspace starts inside it, not past x_min
-        x_lo = jnp.maximum(x_lo, scene.x_min_mm + 0.5 * (scene.x_max_mm - scene.x_min_mm))
+    if stream:  # a sparse stream whose first beat would start past x_min starts mid-workspace
+        x_lo = jnp.where(x_lo <= scene.x_min_mm, scene.x_min_mm + 0.5 * (scene.x_max_mm - scene.x_min_mm), x_lo)
     y_lo, y_hi = scene.belt_y_min_mm, scene.belt_y_max_mm
     k_draw, k_sep = jax.random.split(key)
     if stream:

@@ -26,7 +26,11 @@ whose carry is a ring buffer of the R most recently created tracks (R =
 against all tracks (the reference, :mod:`deltasort_jax.baselines.vision_reference`)
 unless a track that left the window could still have been matched; the scan checks
 this on every eviction and counts the doubtful ones in ``Tracks.window_misses``
-(0 = certified exact; see :func:`vision_sizes` for how R is chosen).
+(0 = certified exact; see :func:`vision_sizes` for how R is chosen). A second exact
+path, ``location_filter(..., method="frames")``, takes one step per frame instead of
+one per detection (~50 times fewer sequential steps; :func:`_frame_assign`): it
+gives the same :class:`Tracks` bit for bit, but on a CPU, where a step costs its
+width, it is slower than the scan (measured), so the scan is the default.
 
 Layout. The camera's output is *compressed*: Q slots per item, item-major,
 ``(n * Q,)`` arrays with detection ``i * Q + q`` = item i in its q-th frame in view
@@ -110,7 +114,8 @@ class Detections(NamedTuple):
         bx_mm: (n Q,) measured x in belt coordinates, mm (NaN where not detected).
         by_mm: (n Q,) measured y, mm (NaN where not detected).
         true_x0_mm: (n,) the items' true belt coordinates, mm (the simulator's truth:
-            the filter uses them only to score tracks, ``item_of`` and ``grip_ok``).
+            the filter uses them only to score tracks, ``item_of`` and ``grip_ok``, and
+            its frame path to order items for speed: no result depends on that order).
         true_y0_mm: (n,) the items' true y, mm.
         belt_speed_mm_s: () the belt speed of the run, mm/s.
     """
@@ -516,13 +521,36 @@ def controller_order(det: Detections, vp: VisionParams):
     return keys[2][:m], keys[1][:m]
 
 
-def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unroll: int = 1) -> Tracks:
-    """Merge one stream's detections into tracks (module docstring for the rule).
+def _scan_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, unroll: int = 1):
+    """The per-detection reference path: :func:`controller_order`, then one ``lax.scan``
+    with the :class:`_Window` carry over every detection slot. Returns ``(tid, n_created,
+    misses)``: (n Q,) int32 track of each detection (-1 if not detected; capacity not
+    applied), tracks created, doubtful evictions."""
+    m = sizes.n_items * sizes.frames_per_item
+    r = sizes.track_window
+    dtype = det.bx_mm.dtype
+    inf = jnp.array(jnp.inf, dtype)
+    order, bx = controller_order(det, vp)
+    by, ds = det.by_mm[order], det.detected[order]
+    fut = jax.lax.cummin(jnp.where(ds, bx, inf), axis=0, reverse=True)
+    fut = jnp.concatenate([fut[1:], inf[None]])  # min x of the detections after each one
+    tol = jnp.asarray(vp.filter_tol_mm, dtype)
+    step = lambda w, d: _filter_step(w, d, tol2=tol * tol, tol=tol, r=r)  # noqa: E731
+    w, tid_sorted = jax.lax.scan(step, _empty_window(r, dtype), (bx, by, ds, fut), unroll=min(unroll, max(m, 1)))
+    tid = jnp.zeros((m,), jnp.int32).at[order].set(tid_sorted, unique_indices=True)
+    return tid, w.n_tracks, w.misses
 
-    :func:`controller_order` puts the detections in the controller's order (frame,
-    then x in belt coordinates, then detection index), one ``lax.scan`` over them with the
-    :class:`_Window` carry assigns tracks, and segment reductions over the track ids
-    give the per-track results (means as sum / count of the detections, about a member).
+
+def _empty_window(r: int, dtype) -> _Window:
+    return _Window(mx=jnp.full((r,), -jnp.inf, dtype), my=jnp.zeros((r,), dtype), count=jnp.zeros((r,), dtype),
+                   ids=jnp.full((r,), _BIG_ID, jnp.int32), n_tracks=jnp.zeros((), jnp.int32),
+                   misses=jnp.zeros((), jnp.int32))
+
+
+def location_filter_scan(det: Detections, vp: VisionParams, sizes: VisionSizes, unroll: int = 1) -> Tracks:
+    """The location filter by the per-detection scan (:func:`_scan_assign`), i.e.
+    ``location_filter(det, vp, sizes, unroll, method="scan")``: the reference the
+    frame-synchronous path is tested against bit for bit.
 
     Args:
         det: :class:`Detections` of one stream ((n Q,) arrays).
@@ -533,44 +561,329 @@ def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unrol
     Returns:
         :class:`Tracks`.
     """
-    n, q, r, cap = sizes.n_items, sizes.frames_per_item, sizes.track_window, sizes.track_capacity
-    m = n * q
+    tid, n_created, misses = _scan_assign(det, vp, sizes, unroll)
+    tid = jnp.where(tid < sizes.track_capacity, tid, -1)
+    return _track_table(det, tid, n_created, misses, vp, sizes)
+
+
+class FilterBands(NamedTuple):
+    """Static widths of the frame-synchronous filter (:func:`location_filter`).
+
+    Fields:
+        width: W (<= R: a frame's creations then take distinct slots of the window),
+            detections one step takes at once: the items whose first frame in view is
+            one of the frame's last Q frames (a wider block sends the stream to the
+            scan).
+        neighbours: P, the detections on each side (in x) a detection is compared
+            with for conflicts and order; beyond them the order is certified by
+            running extrema (else the detection is replayed one at a time).
+        tracks: B, the tracks (by id) a detection is matched against; the others
+            are certified farther than ``filter_tol_mm`` in x (else replayed).
+        frames: K, frames per trip of the outer loop (an inner ``lax.scan``).
+    """
+
+    width: int
+    neighbours: int
+    tracks: int
+    frames: int
+
+
+def filter_bands(sizes: VisionSizes) -> FilterBands:
+    """Default :class:`FilterBands`: W = 3 R / 4 rounded up to 16 (at least 16, at most R; a
+    frame's block holds about ``lambda (view_len + s)`` items, below ``lambda L <=
+    (R - 16) / 1.5``, the density R was sized for), P = 12, B = 16 (at most R)."""
+    r = sizes.track_window
+    return FilterBands(width=min(r, max(16, -(-3 * r // 64) * 16)), neighbours=12, tracks=min(16, r), frames=16)
+
+
+def _frame_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, bands: FilterBands):
+    """Frame-synchronous track assignment, exactly the per-detection rule.
+
+    Items are sorted by their first frame in view, then x (one int32 sort of n
+    packed keys, not of the n Q detections); the detections of frame f are then
+    those of the items in a contiguous block (first frame in f - Q + 1 .. f; at most
+    W), and a ``lax.while_loop`` visits the frames with items in view, one block per
+    step (K = ``bands.frames`` steps per trip, an inner ``lax.scan`` that emits the
+    track ids, written into the (n Q,) result once a trip):
+
+    * every detection of the frame is matched against the window as it was at the
+      frame's start, against the B tracks (by id) from the first whose running
+      maximum of x reaches ``x - tol``: the tracks beyond are certified farther than
+      ``tol`` in x by a running minimum (else the detection is *conflicting*);
+    * a detection is also *conflicting* if another detection of the frame lies within
+      ``2 tol`` (plus a rounding margin) -- only then can one change the tracks the
+      other sees (a detection reads and writes only tracks within ``tol`` of it);
+      those are looked for among its P neighbours on each side, the rest certified by
+      running extrema of x (else conflicting) -- or if a track within ``tol`` of it
+      may be evicted during the frame (its id among the oldest ``C`` of the window,
+      ``C`` a bound on the frame's creations);
+    * the conflicting detections are replayed one at a time in the controller's order
+      (frame, x, detection index) on the whole window, with the creations of the
+      others counted into their ids and evictions (an inner ``while_loop``, usually
+      of zero trips); the others are applied at once (creation ids from their rank);
+    * a frame whose block is wider than W, a frame that creates more tracks than the
+      bound ``C``, or a frame range that does not fit the packed sort key sets
+      ``fallback``: the caller then recomputes the stream by :func:`_scan_assign`.
+
+    Returns:
+        ``(tid, n_created, misses, fallback)`` as :func:`_scan_assign`, plus () bool.
+    """
+    n, q, r = sizes.n_items, sizes.frames_per_item, sizes.track_window
+    w_, p_, b_ = bands.width, bands.neighbours, bands.tracks
     dtype = det.bx_mm.dtype
+    imax = jnp.iinfo(jnp.int32).max
     inf = jnp.array(jnp.inf, dtype)
-    is_det = det.detected
-    order, bx = controller_order(det, vp)
-    by, ds = det.by_mm[order], is_det[order]
-    fut = jax.lax.cummin(jnp.where(ds, bx, inf), axis=0, reverse=True)
-    fut = jnp.concatenate([fut[1:], inf[None]])  # min x of the detections after each one
     tol = jnp.asarray(vp.filter_tol_mm, dtype)
-    w0 = _Window(mx=jnp.full((r,), -jnp.inf, dtype), my=jnp.zeros((r,), dtype), count=jnp.zeros((r,), dtype),
-                 ids=jnp.full((r,), _BIG_ID, jnp.int32), n_tracks=jnp.zeros((), jnp.int32),
-                 misses=jnp.zeros((), jnp.int32))
-    step = lambda w, d: _filter_step(w, d, tol2=tol * tol, tol=tol, r=r)  # noqa: E731
-    w, tid_sorted = jax.lax.scan(step, w0, (bx, by, ds, fut), unroll=min(unroll, max(m, 1)))
-    tid = jnp.zeros((m,), jnp.int32).at[order].set(tid_sorted, unique_indices=True)
-    tid = jnp.where(tid < cap, tid, -1)
-    return _track_table(det, tid, w.n_tracks, w.misses, vp, sizes)
+    tol2 = tol * tol
+    frame = det.frame.reshape(n, q)
+    f_first = frame[:, 0]
+    n_view = jnp.sum(det.in_view.reshape(n, q), axis=1, dtype=jnp.int32)
+    seen = n_view > 0  # in view in a prefix of its slots: f_first .. f_last
+    f_last = f_first + n_view - 1
+    # items by (first frame in view, x quantised within the trigger spacing, index),
+    # unseen last: one sort of packed int32 keys
+    idx = jnp.arange(n, dtype=jnp.int32)
+    f_min = jnp.min(jnp.where(seen, f_first, imax))
+    rel = jnp.where(seen, f_first - f_min, 0)
+    idx_bits = max(1, (n - 1).bit_length())
+    c_bits = 30 - idx_bits
+    if c_bits >= 1:
+        f_span = jnp.max(rel)
+        f_bits = jnp.where(f_span > 0, 32 - jax.lax.clz(f_span), 0)
+        too_long = f_bits > c_bits
+        x_bits = jnp.maximum(c_bits - f_bits, 0)
+        s = jnp.asarray(vp.trigger_mm, dtype)
+        u = (det.true_x0_mm - (vp.fov_x_max_mm - jnp.asarray(vp.item_diameter_mm, dtype) / 2)) / s
+        levels = jnp.left_shift(jnp.int32(1), x_bits)
+        xq = jnp.clip(jnp.floor((u - (f_first - 1).astype(dtype)) * levels.astype(dtype)), 0, levels - 1)
+        coarse = jnp.where(seen, jnp.left_shift(rel, x_bits) | xq.astype(jnp.int32), jnp.int32(1 << c_bits))
+        item = jax.lax.sort(jnp.left_shift(coarse, idx_bits) | idx) & jnp.int32((1 << idx_bits) - 1)
+    else:
+        too_long = jnp.zeros((), bool)
+        _, item = jax.lax.sort((jnp.where(seen, rel, imax), idx), num_keys=1)
+    pad = lambda a, fill: jnp.concatenate([a[item], jnp.full((w_,) + a.shape[1:], fill, a.dtype)])  # noqa: E731
+    ffs = pad(jnp.where(seen, f_first, imax), imax)  # (n + W,) sorted
+    ffs2 = jnp.concatenate([ffs, jnp.full((2 * w_,), imax, jnp.int32)])
+    fls = pad(f_last, -1)
+    items = pad(idx, 0)
+    detd = pad(det.detected.reshape(n, q), False)
+    bxs = pad(jnp.where(det.detected, det.bx_mm, inf).reshape(n, q), inf)
+    bys = pad(det.by_mm.reshape(n, q), 0)
+    # suffix minima of x per slot (min x of the detections of slot k of items >= i):
+    # the min x of the detections in frames after f is min_k sufmin[end(f - k), k]
+    sufmin = jnp.concatenate([jax.lax.cummin(bxs, axis=0, reverse=True), jnp.full((1, q), inf)])
+    scale = jnp.max(jnp.where(det.detected, jnp.maximum(jnp.abs(det.bx_mm), jnp.abs(det.by_mm)), 0))
+    # rounding margins: of the distances and of the means (a few ulps of the coordinates)
+    tiny = jnp.asarray(1e-30 if dtype == jnp.float64 else 1e-20, dtype)
+    margin = 1e-5 * scale + tiny
+    tolm = tol * (1 + 1e-4) + margin  # farther than this in x: farther than tol
+    thr = 2 * tolm  # detections farther apart than this touch disjoint tracks
+    thr2 = thr * thr
+    lanes = jnp.arange(w_, dtype=jnp.int32)
+    kk = jnp.arange(q, dtype=jnp.int32)
+    offs = [d for d in range(-p_, p_ + 1) if d != 0]
+    band = jnp.arange(b_, dtype=jnp.int32)
+
+    def frame_step(c, _):
+        win, f, done, fallback, start, end = c
+        active = ~done & ~fallback
+        # the block's bounds move forward: start by at most 2 W (the previous block and
+        # the new items), end by at most W (else the block overflows)
+        start = start + jnp.sum(jax.lax.dynamic_slice(ffs2, (start,), (2 * w_,)) < f - q + 1, dtype=jnp.int32)
+        n_new = jnp.sum(jax.lax.dynamic_slice(ffs2, (end,), (w_ + 1,)) <= f, dtype=jnp.int32)
+        end = end + n_new
+        overflow = (end - start > w_) | (n_new > w_)
+        b_ff = jax.lax.dynamic_slice(ffs, (start,), (w_,))
+        b_fl = jax.lax.dynamic_slice(fls, (start,), (w_,))
+        b_it = jax.lax.dynamic_slice(items, (start,), (w_,))
+        slot = jnp.clip(f - b_ff, 0, q - 1)
+        take = lambda a: jnp.take_along_axis(jax.lax.dynamic_slice(a, (start, jnp.int32(0)), (w_, q)),  # noqa: E731
+                                             slot[:, None], axis=1)[:, 0]
+        in_blk = active & (start + lanes < end) & (f <= b_fl)
+        ok = in_blk & take(detd)
+        bx = jnp.where(ok, take(bxs), inf)
+        by = jnp.where(ok, take(bys), 0)
+        gidx = b_it * q + slot
+        ends = start + jnp.sum(b_ff[:, None] <= f - kk[None, :], axis=0, dtype=jnp.int32)  # end(f - k)
+        fut_later = jnp.min(sufmin[ends, kk])  # min x of the detections of later frames
+        # neighbours: lanes j + d, |d| <= P (padded); beyond them certified by running
+        # extrema: all farther-left lanes lie below x - thr, all farther-right above x + thr
+        padw = lambda a, fill: jnp.concatenate([jnp.full((p_,), fill, a.dtype), a,  # noqa: E731
+                                                jnp.full((p_,), fill, a.dtype)])
+        nb = lambda a, fill: jnp.stack([padw(a, fill)[p_ + d:p_ + d + w_] for d in offs], axis=1)  # noqa: E731
+        nb_ok, nb_x, nb_y, nb_g = nb(ok, False), nb(bx, inf), nb(by, 0), nb(gidx, 0)
+        x_lo = jnp.where(ok, bx, -inf)
+        left_max = padw(jax.lax.cummax(x_lo), -inf)[:w_]  # max over lanes <= j - P - 1
+        right_min = padw(jax.lax.cummin(bx, reverse=True), inf)[2 * p_:]  # min over lanes >= j + P + 1
+        cert = (left_max < bx - thr) & (right_min > bx + thr)
+        nb_before = nb_ok & ((nb_x < bx[:, None]) | ((nb_x == bx[:, None]) & (nb_g < gidx[:, None])))
+        nb_after = nb_ok & ~nb_before
+        fut = jnp.minimum(jnp.minimum(jnp.min(jnp.where(nb_after, nb_x, inf), axis=1), right_min), fut_later)
+        pair = jnp.any(nb_ok & ((nb_x - bx[:, None]) ** 2 + (nb_y - by[:, None]) ** 2 <= thr2), axis=1)
+        # the window by id (position p: id n0 - R + p), its running extrema of x
+        n0 = win.n_tracks
+        pos_slot = (n0 + jnp.arange(r, dtype=jnp.int32)) % r
+        mx_o, my_o, ids_o = win.mx[pos_slot], win.my[pos_slot], win.ids[pos_slot]
+        t_max = jax.lax.cummax(mx_o)
+        t_min = jnp.concatenate([jax.lax.cummin(jnp.where(ids_o == _BIG_ID, inf, mx_o), reverse=True), inf[None]])
+        a0 = jnp.sum(t_max[None, :] < (bx - tolm)[:, None], axis=1, dtype=jnp.int32)  # first reaching x - tol
+        cert_t = t_min[jnp.minimum(a0 + b_, r)] > bx + tolm
+        pos = a0[:, None] + band[None, :]
+        in_r = pos < r
+        pos = jnp.minimum(pos, r - 1)
+        d2 = jnp.where(in_r, (mx_o[pos] - bx[:, None]) ** 2 + (my_o[pos] - by[:, None]) ** 2, inf)  # (W, B)
+        bid = jnp.where(in_r, ids_o[pos], _BIG_ID)
+        dmin = jnp.min(d2, axis=1)
+        near = jnp.min(jnp.where(d2 == dmin[:, None], bid, _BIG_ID), axis=1)
+        join0 = ok & (dmin <= tol2)
+        ball_min_id = jnp.min(jnp.where(d2 <= tol2, bid, _BIG_ID), axis=1)
+        unsure = ok & (pair | ~cert | ~cert_t)
+        c_ub = jnp.sum(ok & (~join0 | unsure), dtype=jnp.int32)
+        conf = unsure | (join0 & (ball_min_id < n0 - r + c_ub))
+        create_nc = ok & ~conf & ~join0
+        n_conf = jnp.sum(conf, dtype=jnp.int32)
+
+        def conf_step(st):
+            t, mx, my, cnt, ids, made, created, tid_c, miss, done = st
+            # the next conflicting detection in the controller's order
+            rest = conf & ~done
+            xm = jnp.min(jnp.where(rest, bx, inf))
+            j = jnp.argmin(jnp.where(rest & (bx == xm), gidx, imax))
+            before = ok & ((bx < bx[j]) | ((bx == bx[j]) & (gidx < gidx[j])))
+            n_before = n0 + jnp.sum(create_nc & before, dtype=jnp.int32) + made
+            fut_j = jnp.minimum(jnp.min(jnp.where(ok & ~before & (lanes != j), bx, inf)), fut_later)
+            dd = (mx - bx[j]) ** 2 + (my - by[j]) ** 2
+            dd = jnp.where(ids < n_before - r, inf, dd)  # evicted earlier in the frame
+            dm = jnp.min(dd)
+            nid = jnp.min(jnp.where(dd == dm, ids, _BIG_ID))
+            join = dm <= tol2
+            tid_j = jnp.where(join, nid, n_before)
+            sl = tid_j % r
+            old_mx, old_my, old_c = mx[sl], my[sl], cnt[sl]
+            cc = jnp.where(join, old_c + 1, 1)
+            miss = miss + (~join & (old_mx + tol >= fut_j)).astype(jnp.int32)
+            mx = mx.at[sl].set(jnp.where(join, old_mx + (bx[j] - old_mx) / cc, bx[j]))
+            my = my.at[sl].set(jnp.where(join, old_my + (by[j] - old_my) / cc, by[j]))
+            cnt = cnt.at[sl].set(cc)
+            ids = ids.at[sl].set(jnp.where(join, ids[sl], n_before))
+            return (t + 1, mx, my, cnt, ids, made + (~join).astype(jnp.int32), created.at[j].set(~join),
+                    tid_c.at[j].set(tid_j), miss, done.at[j].set(True))
+
+        s0 = (jnp.zeros((), jnp.int32), win.mx, win.my, win.count, win.ids, jnp.zeros((), jnp.int32),
+              jnp.zeros((w_,), bool), jnp.full((w_,), -1, jnp.int32), jnp.zeros((), jnp.int32),
+              jnp.zeros((w_,), bool))
+        _, mx, my, cnt, ids, made, created_c, tid_c, miss, _ = jax.lax.while_loop(
+            lambda st: st[0] < n_conf, conf_step, s0)
+        # the others at once: creation ids from their rank (certified: the lanes beyond
+        # the neighbours are all before or all after), joins from the frame-start window
+        creates = create_nc | created_c
+        far_left = jnp.concatenate([jnp.zeros((p_ + 1,), jnp.int32),  # creations in lanes <= j - P - 1
+                                    jnp.cumsum(creates, dtype=jnp.int32)])[:w_]
+        new_id = n0 + far_left + jnp.sum(nb_before & nb(creates, False), axis=1, dtype=jnp.int32)
+        join_nc = ok & ~conf & join0
+        tid_nc = jnp.where(join_nc, near, new_id)
+        sl = tid_nc % r
+        old_mx, old_my, old_c = mx[sl], my[sl], cnt[sl]
+        miss = miss + jnp.sum(create_nc & (old_mx + tol >= fut), dtype=jnp.int32)
+        cc = jnp.where(join_nc, old_c + 1, 1)
+        tgt = jnp.where(join_nc | create_nc, sl, r)  # r: dropped
+        mx = mx.at[tgt].set(jnp.where(join_nc, old_mx + (bx - old_mx) / cc, bx), mode="drop", unique_indices=True)
+        my = my.at[tgt].set(jnp.where(join_nc, old_my + (by - old_my) / cc, by), mode="drop", unique_indices=True)
+        cnt = cnt.at[tgt].set(cc, mode="drop", unique_indices=True)
+        ids = ids.at[jnp.where(create_nc, sl, r)].set(new_id, mode="drop", unique_indices=True)
+        made_all = made + jnp.sum(create_nc, dtype=jnp.int32)
+        tid_f = jnp.where(conf, tid_c, tid_nc)
+        fallback = fallback | (active & overflow) | (made_all > c_ub)
+        win = _Window(mx=mx, my=my, count=cnt, ids=ids, n_tracks=n0 + made_all, misses=win.misses + miss)
+        still = jnp.any(in_blk & (b_fl > f))
+        f_next = jnp.where(active, jnp.where(still, f + 1, ffs[end]), f)
+        done = done | (active & (f_next == imax))
+        return (win, f_next, done, fallback, start, end), (jnp.where(ok, gidx, n * q), tid_f)
+
+    # K frames per trip of the outer loop (an inner scan that emits the track ids; a
+    # finished stream's steps change nothing): the (n Q,) ids are written once a trip
+    def trip(c):
+        state, tid_all = c
+        state, (where_, tids) = jax.lax.scan(frame_step, state, None, length=bands.frames)
+        return state, tid_all.at[where_.reshape(-1)].set(tids.reshape(-1), mode="drop", unique_indices=True)
+
+    c0 = ((_empty_window(r, dtype), f_min, f_min == imax, too_long, jnp.zeros((), jnp.int32),
+           jnp.zeros((), jnp.int32)), jnp.full((n * q,), -1, jnp.int32))
+    (win, _, _, fallback, _, _), tid = jax.lax.while_loop(lambda c: ~c[0][2] & ~c[0][3], trip, c0)
+    return tid, win.n_tracks, win.misses, fallback
+
+
+FILTER_METHODS = ("scan", "frames")
+
+
+def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unroll: int = 1,
+                    method: str = "scan", bands: FilterBands | None = None) -> Tracks:
+    """Merge one stream's detections into tracks (module docstring for the rule).
+
+    Two exact paths give the same :class:`Tracks` bit for bit (tested):
+    ``"scan"`` (:func:`_scan_assign`: one step per detection; the default, the
+    faster on a CPU, where a step's cost is its width) and ``"frames"``
+    (:func:`_frame_assign`: one step per frame with items in view, ~50 times fewer
+    sequential steps, each about as wide as the frame's detections times the bands;
+    it falls back to the scan for a stream whose frames are wider than
+    ``bands.width`` or whose window is too small for a frame's creations). Segment
+    reductions over the track ids give the per-track results (means as sum / count
+    of the detections, about a member).
+
+    Args:
+        det: :class:`Detections` of one stream ((n Q,) arrays).
+        vp: :class:`VisionParams`.
+        sizes: :class:`VisionSizes`.
+        unroll: ``lax.scan`` unroll of the scan path (static).
+        method: one of :data:`FILTER_METHODS` (static).
+        bands: :class:`FilterBands` of the ``"frames"`` path (static; default
+            :func:`filter_bands`).
+    Returns:
+        :class:`Tracks`.
+    Raises:
+        ValueError: an unknown ``method`` or bad ``bands``.
+    """
+    if method not in FILTER_METHODS:
+        raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+    if method == "scan":
+        tid, n_created, misses = _scan_assign(det, vp, sizes, unroll)
+    else:
+        bands = filter_bands(sizes) if bands is None else bands
+        if not (isinstance(bands, FilterBands) and all(isinstance(b, int) and b >= 1 for b in bands)
+                and max(bands.tracks, bands.width) <= sizes.track_window):
+            raise ValueError(f"bands must be FilterBands of integers >= 1 (width and tracks <= track_window = "
+                             f"{sizes.track_window}), got {bands!r}")
+        tid, n_created, misses, fallback = _frame_assign(det, vp, sizes, bands)
+
+        # the scan only for streams that need it (a while loop of 0 or 1 trips: under
+        # vmap a batch without such a stream never runs it)
+        def redo(c):
+            return (jnp.zeros((), bool),) + _scan_assign(det, vp, sizes, unroll)
+
+        _, tid, n_created, misses = jax.lax.while_loop(lambda c: c[0], redo, (fallback, tid, n_created, misses))
+    tid = jnp.where(tid < sizes.track_capacity, tid, -1)
+    return _track_table(det, tid, n_created, misses, vp, sizes)
 
 
 def _track_table(det: Detections, tid, n_created, misses, vp: VisionParams, sizes: VisionSizes) -> Tracks:
-    """Per-track results from the detections' track ids (segment reductions)."""
+    """Per-track results from the detections' track ids: seven segment reductions
+    over the (n Q,) detections (x and y each in its own: a summation order of its own)."""
     n, q, cap = sizes.n_items, sizes.frames_per_item, sizes.track_capacity
     dtype = det.bx_mm.dtype
     seg = jnp.where(tid >= 0, tid, cap)  # cap: dropped by the segment ops
     used = tid >= 0
-    ssum = lambda a: jax.ops.segment_sum(jnp.where(used, a, 0), seg, num_segments=cap)  # noqa: E731
-    count = ssum(jnp.ones_like(tid))
+    count = jax.ops.segment_sum(used.astype(jnp.int32), seg, num_segments=cap)
     n_tracks = jnp.minimum(n_created, cap).astype(jnp.int32)
     valid = jnp.arange(cap) < n_tracks
     nan = jnp.array(jnp.nan, dtype)
     cnt_f = count.astype(dtype)
+    # means about a member (its least value): exact when all are equal (perfect
+    # sensing), and small deviations keep float32 sums precise at large belt coordinates
+    safe_seg = jnp.clip(seg, 0, cap - 1)
 
     def mean(a):
-        # about a member (its least value): exact when all are equal (perfect sensing),
-        # and small deviations keep float32 sums precise at large belt coordinates
         ref = jax.ops.segment_min(jnp.where(used, a, jnp.inf), seg, num_segments=cap)
-        dev = ssum(a - ref[jnp.clip(seg, 0, cap - 1)])
+        dev = jax.ops.segment_sum(jnp.where(used, a - ref[safe_seg], 0), seg, num_segments=cap)
         return jnp.where(valid, ref + dev / cnt_f, nan)
 
     x0, y0 = mean(det.bx_mm), mean(det.by_mm)
@@ -578,15 +891,14 @@ def _track_table(det: Detections, tid, n_created, misses, vp: VisionParams, size
     t_last = jnp.where(valid, t_last, nan)
     # item_of: each detection's item has `same` detections in its track (an item's
     # detections all sit in its own row of Q); the track keeps the largest count,
-    # ties -> the lowest item, via one segment max of count * (n + 1) + (n - item)
+    # ties -> the lowest item, via one segment max of count * (n + 1) + (n - item);
+    # mixed: its item_of holds fewer than all of its detections
     rows = tid.reshape(n, q)
     same = jnp.sum((rows[:, :, None] == rows[:, None, :]) & (rows[:, None, :] >= 0), axis=-1).reshape(n * q)
     key = same * (n + 1) + (n - det.item)
     best = jax.ops.segment_max(jnp.where(used, key, -1), seg, num_segments=cap)
     item_of = jnp.where(valid, n - best % (n + 1), -1).astype(jnp.int32)
-    lo = jax.ops.segment_min(jnp.where(used, det.item, n), seg, num_segments=cap)
-    hi = jax.ops.segment_max(jnp.where(used, det.item, -1), seg, num_segments=cap)
-    mixed = valid & (lo != hi)
+    mixed = valid & (best // (n + 1) < count)
     v = det.belt_speed_mm_s
     half = jnp.asarray(vp.item_diameter_mm, dtype) / 2
     t_handoff = jnp.maximum((x0 - (vp.fov_x_min_mm + half)) / v, t_last) + vp.frame_latency_s

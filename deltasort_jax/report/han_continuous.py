@@ -56,7 +56,8 @@ def _render(s: dict, out: Path) -> str:
         "",
         f"Han, Feng & Yu's continuous setting in this engine's physics: the `{s['scene']}` preset, belt at "
         f"{s['belt_speed_mm_s']:g} mm/s, Poisson arrivals, one robot that may take any item of its window (the "
-        f"line's window scope with K = 1); {size['streams']} streams of {size['beats']} x 12 items per rate, the same "
+        f"line's window scope with K = 1); {size['streams']} streams of {size['beats']} x {s['items_per_beat']} items per "
+        "rate, the same "
         "streams for every policy. Throughput is items picked per minute of the run.",
         "",
         "| rate /s | " + " | ".join(names) + " |",
@@ -82,14 +83,24 @@ def _render(s: dict, out: Path) -> str:
         f"{'the best' if s['fifo_best_at_lowest_rate'] else 'not the best'} at the lowest rate and "
         f"{'the worst' if s['fifo_worst_at_highest_rate'] else 'not the worst'} at the highest.",
         "",
-        "Why the gains over nearest are small in this physics: with one drop-off point every pick costs two moves, and "
-        "this robot's move time grows slowly with the distance (bow path and modified trapezoid: "
-        + ", ".join(f"{d} mm in {t:.3f} s" for d, t in s["move_s"].items())
-        + f"; dwells {s['dwell_s']:.3f} s per pick), so the pick order changes a cycle by a few tens of milliseconds; "
-        "what a planner can still win is not losing items, which matters only near capacity, where every policy "
-        "already loses many.",
-        "",
     ]
+    best = {base: max((g[base]["largest_gain"] for g in s["gains"].values() if base in g), default=None)
+            for base in ("FIFO", "nearest")}
+    short = [base for base, han in (("nearest", s["han"]["over_nearest"]), ("FIFO", s["han"]["over_fifo"]))
+             if best[base] is not None and best[base] < han]
+    if short:
+        top = rates[-1]
+        losses = ", ".join(f"{n} {100 * s['policies'][n][-1]['loss_rate']:.0f} %" for n in names)
+        lines += [
+            f"The largest gains here ({', '.join(f'{_pct(best[b])} over {b}' for b in short)}) are below Han's. In "
+            "this physics every pick with one drop-off point costs two moves, and the move time grows slowly with "
+            "the distance (bow path and modified trapezoid: "
+            + ", ".join(f"{d} mm in {t:.3f} s" for d, t in s["move_s"].items())
+            + f"; dwells {s['dwell_s']:.3f} s per pick), so the pick order changes a cycle by tens of milliseconds; "
+            f"what a planner can still win is items not lost, which matters near capacity, where at {top:g} items/s "
+            f"every policy loses many ({losses}).",
+            "",
+        ]
     if figure:
         lines += [f"![continuous fixed drop-off]({figure})", ""]
     lines.append(f"(wall time {s['wall_s']:.0f} s)")

@@ -71,9 +71,13 @@ def _render(s: dict, out_dir: Path) -> str:
     lines = [
         "## A line of robots",
         "",
-        f"K robots one workspace length ({800:g} mm in the paper scene) apart on one belt, every robot GRS, the paper's "
-        f"streams ({size['streams']} streams of {size['beats']} beats; the matching speed of a stream is the largest "
-        f"belt speed with no lost item, bisection with {size['iters']} steps). `beat` is the paper's beat convention "
+        f"K robots one workspace length ({s['spacing_mm']:g} mm) apart on one belt, every robot `{s['policy']}`, the "
+        f"paper's streams ({size['streams']} streams of {size['beats']} beats; the matching speed of a stream is the "
+        f"largest belt speed with no lost item, bisection with {size['iters']} steps, final bracket "
+        + ", ".join(f"K = {k}: {_f(r)} mm/s" for k, r in s["resolution_mm_s"].items())
+        + "). `quota` uses the upstream-heavy shares "
+        + "; ".join(f"K = {k}: " + " / ".join(f"{q:.2f}" for q in qs) for k, qs in s["quota_shares"].items())
+        + ". `beat` is the paper's beat convention "
         "(beat k to the k-th box opened on the line); the other rules share a window scope (any robot may take any "
         "item in its window that the rule gives it; `docs/line.md`). One robot: "
         f"{_f(one['window'])} mm/s in the window scope, {_f(one['beat'])} mm/s in the beat scope "
@@ -106,7 +110,8 @@ def _render(s: dict, out_dir: Path) -> str:
         found = isinstance(k, (int, float)) and math.isfinite(k)
         lines.append(f"| {_f(r['belt_speed_mm_s'])} | {int(k) if found else f'more than {kmax}'} | "
                      f"{r['rule'] if found else '-'} |")
-    lines += ["", "**Overload** (every rule at 1.1x the best rule's median matching speed for that K; with perfect "
+    lines += ["", f"**Overload** (every rule at {s['overload_factor']:g}x the best rule's median matching speed for that K; "
+              "with perfect "
               "sensing every lost item is `passed`):", "",
               "| K | rule | speed mm/s | loss rate | utilisation per robot | share of picks per robot |",
               "| --- | --- | --- | --- | --- | --- |"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..studies.planners_continuous import REFERENCE, SUMMARY
+from ..studies.planners_continuous import REFERENCE, SUMMARY, WINDOW_FS
 from .sections import section_md
 
 
@@ -26,20 +26,33 @@ def _render(s: dict) -> str:
         "so the planners look across the beat boundary. The difference is paired, per stream, against "
         f"`{REFERENCE}`.",
         "",
-        "| method | median mm/s | mean [95 %] | difference to FS [95 %] | beats FS |",
+        "| method | median mm/s | mean [95 %] | minus FS (beat scope) [95 %] | minus FS (window) [95 %] |",
         "| --- | --- | --- | --- | --- |",
     ]
+
+    def diff(d, key):
+        x = d.get(f"diff_to_{key}")
+        if not x:
+            return "-"
+        mark = " (above)" if d.get(f"beats_{key}") else ""
+        return f"{x['mean']:+.3f} [{_f(x['lo'])}, {_f(x['hi'])}]{mark}"
+
     for name, d in s["methods"].items():
-        diff = d.get("diff_to_fs")
-        dtxt = f"{diff['mean']:+.3f} [{_f(diff['lo'])}, {_f(diff['hi'])}]" if diff else "-"
-        beats = ("yes" if d.get("beats_fs") else "no") if diff else "-"
-        lines.append(f"| {name} | {_f(d['median'])} | {_f(d['mean'])} [{_f(d['lo'])}, {_f(d['hi'])}] | {dtxt} | "
-                     f"{beats} |")
+        lines.append(f"| {name} | {_f(d['median'])} | {_f(d['mean'])} [{_f(d['lo'])}, {_f(d['hi'])}] | "
+                     f"{diff(d, 'fs')} | {diff(d, 'fs_window')} |")
     winners = [n for n, d in s["methods"].items() if d.get("beats_fs")]
-    lines += ["", ("Methods whose matching speed beats FS's by more than its 95 % interval: "
-                   + ", ".join(f"`{w}`" for w in winners) + ".") if winners else
-              "No method beats FS's matching speed by more than its 95 % interval.", "",
-              f"(wall time {s['wall_s']:.0f} s)", ""]
+    own = [n for n, d in s["methods"].items() if d.get("beats_fs_window")]
+    lines += ["", ("Methods whose matching speed is above FS's (beat scope) by more than the 95 % interval of the "
+                   "difference: " + ", ".join(f"`{w}`" for w in winners) + ".") if winners else
+              "No method's matching speed is above FS's (beat scope) by more than its 95 % interval.",
+              (f"Above `{WINDOW_FS}` as well (the planner's own gain, not only the wider choice): "
+               + ", ".join(f"`{w}`" for w in own) + ".") if own else
+              f"None is above `{WINDOW_FS}` by more than its interval: the gain is the window's, not the planner's.",
+              "",
+              f"These streams are {size['beats']} beats long, shorter than Table 4's 50: a short stream has fewer "
+              "chances to lose an item, so every matching speed here is above the 50-beat ones of the "
+              "`matching-speed` study; compare the methods with each other, on the same streams.",
+              "", f"(wall time {s['wall_s']:.0f} s)", ""]
     return "\n".join(lines)
 
 

@@ -26,6 +26,7 @@ from ..engine.frontend import CAUSES, track_errors, vision_run
 from ..engine.simulate import PHANTOM, PICK_FAILED, PICKED
 from ..engine.streams import StreamSpec, check_drawn, draw_stream_stats
 from ..engine.vision import (
+    FILTER_METHODS,
     VisionParams,
     VisionSizes,
     camera_frames,
@@ -189,22 +190,27 @@ def simulate_design_streams(name: str, scene, policy: str, mode: str, n_beats: i
 
 
 @functools.cache
-def filter_kernel(sizes: VisionSizes) -> Callable:
+def filter_kernel(sizes: VisionSizes, method: str = "scan") -> Callable:
     """Per-example function of a filter-only sweep (no robot): ``fn(layout (K, N, 2),
     camera_key, speed, vp) -> dict`` of one stream's
     :func:`deltasort_jax.engine.vision.filter_metrics` (the stream is the layout's K N
-    items, imaged as one continuous stream) and its ``track_errors_mm`` (T,)."""
+    items, imaged as one continuous stream) and its ``track_errors_mm`` (T,).
+    ``method``: the filter's path (:data:`deltasort_jax.engine.vision.FILTER_METHODS`;
+    the same values either way)."""
+    if method not in FILTER_METHODS:
+        raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+
     def fn(layout, camera_key, speed, vp):
         x0 = layout[..., 0].reshape(-1)
         y0 = layout[..., 1].reshape(-1)
         valid = jnp.ones(x0.shape, bool)
         det = camera_frames(camera_key, x0, y0, valid, speed, vp, sizes)
-        tr = location_filter(det, vp, sizes)
+        tr = location_filter(det, vp, sizes, method=method)
         out = dict(filter_metrics(x0, y0, valid, det, tr))
         out["track_errors_mm"] = track_errors(x0, y0, tr).astype(jnp.float32)
         return out
 
-    fn.__name__ = "filter_kernel"
+    fn.__name__ = "filter_kernel" if method == "scan" else f"filter_kernel_{method}"
     return fn
 
 

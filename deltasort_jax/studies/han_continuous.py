@@ -135,6 +135,7 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
     params = make_params(sc, dtype=np.float64)
     summary["move_s"] = {str(d): float(move_duration(np.float64(d), params)) for d in (100, 200, 400, 600)}
     summary["dwell_s"] = float(sc.pick_dwell_s + sc.place_dwell_s)
+    summary["items_per_beat"] = int(sc.items_per_beat)
     summary["wall_s"] = round(time.perf_counter() - t0, 2)
     atomic_write_text(out / SUMMARY, json_text(summary, indent=1))
     return {"gains": summary["gains"], "wall_s": summary["wall_s"]}

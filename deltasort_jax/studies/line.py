@@ -38,9 +38,16 @@ from .sizes import SIZES, profile_for
 SUMMARY = "line_summary.json"
 RULES = ("beat", "free", "every_nth", "every_nth_fallback", "quota", "lanes", "let_pass", "even_flow")
 OVERLOAD = 1.1
-# the window buffer every run of the study uses at least (the paper density's need, 241 items
-# in 800 mm, on the ladder: 384), so that the densities share compiled programs
+# the window buffer every run of the study uses at least: 257 items is the ladder's 384, what
+# the paper density's streams need (up to 300 items in a window of 800 mm), so that the other
+# densities share their compiled programs
 MIN_WINDOW_ITEMS = 257
+
+
+def quota_shares(k: int) -> list[float]:
+    """The study's ``quota`` shares: ``q_r = (K - r) / (K (K + 1) / 2)`` (robot 0 the most)."""
+    total = k * (k + 1) / 2
+    return [(k - r) / total for r in range(k)]
 
 
 def rule_config(sc: Scene, rule: str, k: int):
@@ -51,8 +58,8 @@ def rule_config(sc: Scene, rule: str, k: int):
         return make_line(sc, k, scope="window")
     if rule == "every_nth_fallback":
         return make_line(sc, k, scope="window", sharing="every_nth", fallback=True)
-    if rule == "quota":
-        return make_line(sc, k, scope="window", sharing="quota", quota=[1.0 / k] * k)
+    if rule == "quota":  # upstream-heavy shares (equal ones would be every_nth with fallback)
+        return make_line(sc, k, scope="window", sharing="quota", quota=quota_shares(k))
     if rule == "lanes":
         lo, hi = sc.belt_y_min_mm, sc.belt_y_max_mm
         return make_line(sc, k, scope="window", sharing="lanes",
@@ -209,6 +216,11 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
     summary = {
         "seed": seed, "sizes": {k: (list(v) if isinstance(v, tuple) else v) for k, v in size.items()},
         "single_robot_mm_s": {"window": v1, "beat": st["1:beat"]["median"]},
+        "spacing_mm": sc.x_max_mm - sc.x_min_mm, "policy": rule_config(sc, "free", 1).policies[0],
+        "overload_factor": OVERLOAD, "quota_shares": {str(k): quota_shares(k) for k in robots if k > 1},
+        # the bisection's final bracket width per K (K = 1: the study's v1 bracket; K > 1: 0.4 .. 1.3 K v1)
+        "resolution_mm_s": {str(k): ((size["v1_bracket"][1] - size["v1_bracket"][0]) if k == 1 else 0.9 * k * v1)
+                            / 2 ** size["iters"] for k in robots},
         "matching_speed": st, "best_rule": best,  # ratio_to_one: against the better single robot
         "goals": {"k2_at_least_1.8x": best.get("2", {}).get("ratio_to_one", 0) >= 1.8 if "2" in best else None,
                   "k3_at_least_2.7x": best.get("3", {}).get("ratio_to_one", 0) >= 2.7 if "3" in best else None},

@@ -31,13 +31,14 @@ from .sizes import SIZES, profile_for
 
 SUMMARY = "planners_continuous_summary.json"
 REFERENCE = "FS (beat scope)"
+WINDOW_FS = "FS (window)"  # the same rule in the window scope: what looking across beats alone gives
 
 
 def methods() -> dict[str, tuple[str, str, tuple]]:
     """Display name -> (scope, policy, deciders)."""
     return {
         REFERENCE: ("beat", "fs", ()),
-        "FS (window)": ("window", "fs", ()),
+        WINDOW_FS: ("window", "fs", ()),
         "GRS (window)": ("window", "greedy", ()),
         "rollout (window)": ("window", "rollout", (("rollout", line_decider(
             "rollout", RolloutConfig(base="fs", width=4, horizon=6))),)),
@@ -75,11 +76,13 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
         ci = stats.mean_ci(v[np.isfinite(v)])
         entry = {"median": float(np.nanmedian(v)), "mean": ci["mean"], "lo": ci["lo"], "hi": ci["hi"],
                  "n": int(np.isfinite(v).sum())}
-        if ref is not None and name != REFERENCE:
-            ok = np.isfinite(v) & np.isfinite(ref)
-            d = stats.mean_ci(v[ok] - ref[ok])
-            entry["diff_to_fs"] = {"mean": d["mean"], "lo": d["lo"], "hi": d["hi"]}
-            entry["beats_fs"] = bool(np.isfinite(d["lo"]) and d["lo"] > 0)
+        for key, other in (("fs", ref), ("fs_window", speeds.get(WINDOW_FS))):
+            if other is None or other is v:
+                continue
+            ok = np.isfinite(v) & np.isfinite(other)
+            d = stats.mean_ci(v[ok] - other[ok])
+            entry[f"diff_to_{key}"] = {"mean": d["mean"], "lo": d["lo"], "hi": d["hi"]}
+            entry[f"beats_{key}"] = bool(np.isfinite(d["lo"]) and d["lo"] > 0)
         res[name] = entry
     summary = {"seed": seed, "sizes": {k: (list(v) if isinstance(v, tuple) else v) for k, v in size.items()},
                "methods": res, "resolution_mm_s": (hi - lo) / 2 ** size["iters"],
