@@ -288,7 +288,9 @@ class _WCarry(NamedTuple):
     fill: Any       # (K,) int32 slots filled in the current box
     busy: Any       # (K,)
     t_end: Any      # (K,) end of its last place dwell
-    rec_i: Any      # (T + pad, 3) int32 per item: robot (-1: not taken), box, slot
+    taker: Any      # (T + pad,) int32 per item: the robot that took it (-1: not taken); its own
+                    # array, so a decision's buffer slice of it costs O(W), not a column copy O(T)
+    rec_i: Any      # (T + pad, 2) int32 per item: box, slot
     rec_f: Any      # (T + pad, 9) per item: t_start, t_pick, t_place, pick x y, place x y, paths
     steps: Any
     overflow: Any
@@ -403,8 +405,8 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         # first item index not yet past x_min + b at t (the padding is never past)
         return jnp.searchsorted(x0, params.x_min_mm + b + v * t, side="right").astype(jnp.int32)
 
-    def untaken_from(rec_i, start, width):
-        return jax.lax.dynamic_slice_in_dim(rec_i[:, 0], start, width) < 0
+    def untaken_from(taker, start, width):
+        return jax.lax.dynamic_slice_in_dim(taker, start, width) < 0
 
     def body(c: _WCarry) -> _WCarry:
         r, t = first_argmin(c.t)
@@ -416,7 +418,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         xg = jax.lax.dynamic_slice_in_dim(x0, start, w)
         xl = xg - b
         y = jax.lax.dynamic_slice_in_dim(y0, start, w)
-        untaken = untaken_from(c.rec_i, start, w) & valid
+        untaken = untaken_from(c.taker, start, w) & valid
         entry = entry_time(xl, params)
         entered = t >= entry
         pr = c.p[:, r]
@@ -432,7 +434,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
             rn = jnp.minimum(r + 1, k - 1)
             bn = base[rn]
             lo_n = jnp.minimum(first_beyond(bn, t), n)
-            ahead_cum = jnp.cumsum(untaken_from(c.rec_i, lo_n, wa).astype(jnp.int32))  # untaken in [lo_n, .]
+            ahead_cum = jnp.cumsum(untaken_from(c.taker, lo_n, wa).astype(jnp.int32))  # untaken in [lo_n, .]
             pos = idx - lo_n  # position of each buffer item in the ahead buffer
             ahead = jnp.where(pos > 0, ahead_cum[jnp.clip(pos - 1, 0, wa - 1)], 0)
             overflow = overflow | jnp.any(cand & (pos > wa))
@@ -483,7 +485,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         full = c.fill[r] + 1 >= m_slots
         t_new = jnp.where(has, t_done + jnp.where(full, lp.box_change_s, 0.0), t_next)
         at = jnp.where(has, item, n + pad)  # out of range: dropped
-        row_i = jnp.stack([r, c.box[r], c.fill[r]]).astype(jnp.int32)
+        row_i = jnp.stack([c.box[r], c.fill[r]]).astype(jnp.int32)
         row_f = jnp.stack([t, t_pick, t_place, pick_xy[0] + b, pick_xy[1], slot[0] + b, slot[1], s1, s2])
         return _WCarry(
             t=c.t.at[r].set(t_new),
@@ -492,6 +494,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
             fill=c.fill.at[r].set(jnp.where(has, jnp.where(full, 0, c.fill[r] + 1), c.fill[r])),
             busy=c.busy.at[r].add(jnp.where(has, t_done - t, 0.0)),
             t_end=c.t_end.at[r].set(jnp.where(has, t_done, c.t_end[r])),
+            taker=c.taker.at[at].set(r.astype(jnp.int32), mode="drop"),
             rec_i=c.rec_i.at[at].set(row_i, mode="drop"),
             rec_f=c.rec_f.at[at].set(row_f.astype(dtype), mode="drop"),
             steps=c.steps + 1,
@@ -506,16 +509,17 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         p=jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k)),
         box=jnp.zeros((k,), jnp.int32), fill=jnp.zeros((k,), jnp.int32), busy=jnp.zeros((k,), dtype),
         t_end=jnp.zeros((k,), dtype),
-        rec_i=jnp.full((n + pad, 3), -1, jnp.int32), rec_f=jnp.full((n + pad, 9), nan),
+        taker=jnp.full((n + pad,), -1, jnp.int32), rec_i=jnp.full((n + pad, 2), -1, jnp.int32),
+        rec_f=jnp.full((n + pad, 9), nan),
         steps=jnp.zeros((), jnp.int32), overflow=jnp.zeros((), bool),
     )
     c = jax.lax.while_loop(cond, body, c0)
     last = _last_robot(owner, spec)
-    ri, rf = c.rec_i[:n], c.rec_f[:n]
-    lost = ri[:, 0] < 0
+    taker, ri, rf = c.taker[:n], c.rec_i[:n], c.rec_f[:n]
+    lost = taker < 0
     cross = cross_time(items_xy[:, 0] - base[last], params)
     return LineRun(
-        robot=ri[:, 0], box=ri[:, 1], slot=ri[:, 2], t_start=rf[:, 0], t_pick=rf[:, 1], t_place=rf[:, 2],
+        robot=taker, box=ri[:, 0], slot=ri[:, 1], t_start=rf[:, 0], t_pick=rf[:, 1], t_place=rf[:, 2],
         pick_xy=rf[:, 3:5], place_xy=rf[:, 5:7], pick_path=rf[:, 7], place_path=rf[:, 8],
         lost_t=jnp.where(lost, cross, inf), t_free=c.t_end, busy_s=c.busy, owner=owner, steps=c.steps,
         overflow=c.overflow, capped=jnp.isfinite(jnp.min(c.t)),

@@ -23,13 +23,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..engine.line import window_items_needed
 from ..engine.streams import StreamSpec
 from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.motion import move_duration
 from ..model.scene import Scene, load_scene, make_params
 from ..planners.lookahead import DPConfig, RolloutConfig, line_decider
 from ..runtime.frontend import stream_layouts_for_seeds
-from ..runtime.line import make_line, run_line_batch
+from ..runtime.line import make_line, run_line_batch, sorted_stream
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import check_seed
 from . import stats
@@ -59,13 +60,17 @@ def runs(sc: Scene, *, seed: int, streams: int, beats: int, rates, names, speed:
     table = policies()
     rows = []
     seeds = np.arange(seed, seed + streams)
+    layouts = {rate: stream_layouts_for_seeds(seeds, sc, beats, StreamSpec("poisson", rate_per_s=float(rate)), True,
+                                              np.float32, np.full(streams, speed)) for rate in rates}
+    # one window buffer for every rate (the densest stream's), one chunk width: one program per policy
+    length = sc.x_max_mm - sc.x_min_mm + sc.lookahead_mm
+    need = max(window_items_needed(x, length) for lay in layouts.values() for x in sorted_stream(lay)[0][..., 0])
     for rate in rates:
-        lay = stream_layouts_for_seeds(seeds, sc, beats, StreamSpec("poisson", rate_per_s=float(rate)), True,
-                                       np.float32, np.full(streams, speed))
+        lay = layouts[rate]
         for name in names:
             policy, deciders = table[name]
             cfg = make_line(sc, 1, scope="window", policy=policy, deciders=deciders)
-            res = run_line_batch(sc, cfg, lay, speed, chunk=chunk)
+            res = run_line_batch(sc, cfg, lay, speed, chunk=chunk, min_chunk=chunk, min_items=need + 1)
             bar.update(1)
             picked = res["picked_per_robot"][:, 0]
             for i in range(streams):
