@@ -42,6 +42,14 @@ def plot(out_dir: str | Path, s: dict) -> str:
     return FIGURE
 
 
+def _vs_best(s: dict, names, i: int) -> str:
+    """FIFO's throughput at rate index ``i`` beside the best policy's (both from the summary)."""
+    rows = {n: s["policies"][n][i]["throughput_per_min"] for n in names}
+    best = max(rows, key=rows.get)
+    return (f"{rows['FIFO']:.1f} items/min against the best's {rows[best]:.1f} ({best})" if "FIFO" in rows
+            else "(no FIFO run)")
+
+
 def _pct(x) -> str:
     return "n/a" if x is None or not math.isfinite(x) else f"{100 * x:+.1f} %"
 
@@ -79,9 +87,9 @@ def _render(s: dict, out: Path) -> str:
         f"The anchor rate ({anchor if anchor is not None else 'none'} items/s) is the highest rate at which some "
         f"policy still loses under 1 % of the items; Han et al. report about {100 * s['han']['over_nearest']:.0f} % "
         f"more throughput than nearest-first and up to {100 * s['han']['over_fifo']:.0f} % more than FIFO at high "
-        "rates, with FIFO best at low rates. Here FIFO is "
-        f"{'the best' if s['fifo_best_at_lowest_rate'] else 'not the best'} at the lowest rate and "
-        f"{'the worst' if s['fifo_worst_at_highest_rate'] else 'not the worst'} at the highest.",
+        "rates, with FIFO best at low rates. Here, at the lowest rate FIFO picks "
+        + _vs_best(s, names, 0) + "; at the highest " + _vs_best(s, names, -1)
+        + f" (FIFO {'is' if s['fifo_worst_at_highest_rate'] else 'is not'} the worst there).",
         "",
     ]
     best = {base: max((g[base]["largest_gain"] for g in s["gains"].values() if base in g), default=None)

@@ -123,12 +123,13 @@ def summarize(df: pd.DataFrame, *, seed: int, size: dict, speed: float) -> dict:
 
 def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=None, sizes: dict | None = None) -> dict:
     """The continuous fixed-drop-off study into ``out_dir``: ``han_continuous.csv`` and
-    ``han_continuous_summary.json`` (``scene`` default: the ``fixed_dropoff`` preset)."""
+    ``han_continuous_summary.json``. ``scene``: ignored (the study's scene is the
+    ``fixed_dropoff`` preset, as :func:`deltasort_jax.studies.han_oneshot.run`'s)."""
     t0 = time.perf_counter()
     seed = check_seed(seed)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sc = scene if isinstance(scene, Scene) else load_scene(scene or SCENE)
+    sc = load_scene(SCENE)
     size = {**SIZES[profile_for(quick)]["han_continuous"], **(sizes or {})}
     speed = float(size.get("speed", sc.belt_speed_mm_s))
     names = tuple(size["policies"])
