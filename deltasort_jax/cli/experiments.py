@@ -365,8 +365,9 @@ def register(sub) -> None:
     p = sub.add_parser("reproduce", help="every experiment, then REPORT.md and manifest.json",
                        description="Run the studies of studies/reproduce.STUDIES (table2, table3, table4, "
                                    "matching-speed, the lambda search, optimal bounds, calibration search "
-                                   "and the figures' data) into --out, then write REPORT.md (every paper "
-                                   "number beside ours), the figures and manifest.json. Full: about 6-7 min "
+                                   "and the figures' data, the front end, the look-ahead planners, the line of "
+                                   "robots) into --out, then write REPORT.md (every paper "
+                                   "number beside ours), the figures and manifest.json. Full: about 14 min "
                                    "on 2 cores; --quick: small samples, under 90 s.")
     add_common(p)
     p.add_argument("--quick", action="store_true",
