@@ -70,7 +70,7 @@ GROUPS = {
 }
 # the longest groups first (about 80, 50, 30, 30, 25, 20 s on 2 busy cores), the short
 # files after them in file order, so that no worker is left alone with a long one
-FIRST = ("test_distributed.py", "engine", "test_line.py", "test_frontend.py", "test_ga.py", "test_planners_lookahead.py",
+FIRST = ("test_distributed.py", "engine", "test_line.py", "test_line_studies.py", "test_frontend.py", "test_ga.py", "test_planners_lookahead.py",
          "test_sweeps.py", "sweeps", "test_vision_study.py", "test_figures.py", "test_bench_baselines.py",
          "test_parallel.py", "test_vision_filter.py", "test_ga_pointer.py", "test_trajectory.py", "test_plugins.py",
          "test_motion.py", "test_lambda_search.py")

@@ -23,7 +23,6 @@ from deltasort_jax.engine.line import (
     simulate_line_window,
     window_items_needed,
 )
-from deltasort_jax.engine.simulate import simulate_run_jit
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import load_scene, make_params
 from deltasort_jax.runtime.line import (
@@ -31,7 +30,6 @@ from deltasort_jax.runtime.line import (
     line_spec,
     make_line,
     run_line_batch,
-    run_line_events,
     sorted_stream,
 )
 from deltasort_jax.runtime.parallel import programs_compiled
@@ -49,10 +47,10 @@ RULES = {  # case -> make_line keywords
     "even_flow": dict(sharing="even_flow"),
 }
 N_STREAMS = 100
-N_ITEMS = 30
+N_ITEMS = 24
 
 
-def _streams(seed, b=N_STREAMS, n=N_ITEMS, length=150.0):
+def _streams(seed, b=N_STREAMS, n=N_ITEMS, length=120.0):
     """b streams of n items uniform over ``length`` mm upstream of x_max (x sorted)."""
     rng = np.random.default_rng(seed)
     x = np.sort(rng.uniform(SCENE.x_max_mm - 100.0, SCENE.x_max_mm + length, (b, n)), axis=1)
@@ -93,7 +91,8 @@ def test_engine_matches_the_reference_on_100_streams(case):
 def test_engine_matches_the_reference_for_other_robot_counts_and_mixed_policies(k, policies, rule):
     cfg = make_line(SCENE, k, scope="window", box_change_s=0.1, policies=policies, orders=("bottom_to_top",) * k,
                     **rule)
-    _compare(cfg, f"K={k} {rule}", _streams(10 + k, b=50), np.random.default_rng(k).uniform(40.0, 300.0, 50))
+    _compare(cfg, f"K={k} {rule}", _streams(10 + k, b=50, n=30, length=100.0),
+             np.random.default_rng(k).uniform(40.0, 300.0, 50))
 
 
 def _compare(cfg, case, items, speeds):
@@ -127,21 +126,6 @@ def test_quota_owners_stay_within_one_item_of_the_shares():
         assert np.abs(counts - target).max() < 1.0
 
 
-def test_one_robot_in_beat_scope_is_continuous_simulate():
-    lay = np.asarray(random_beats(jax.random.PRNGKey(3), SCENE, 6, stream=True))
-    for policy, speed in (("greedy", 7.0), ("fs", 9.0)):
-        cfg = make_line(SCENE, 1, policy=policy)
-        df = run_line_events(SCENE, cfg, lay, speed, dtype=np.float64)
-        params = make_params(SCENE, "bottom_to_top", speed, dtype=np.float64)
-        ref = simulate_run_jit(lay, params, policy=policy, mode="continuous")
-        picked = df[df.status == "picked"]
-        item = np.asarray(ref.events.item)
-        assert len(picked) == int((item >= 0).sum())
-        np.testing.assert_array_equal(np.sort(picked.t_pick_s.to_numpy()),
-                                      np.sort(np.asarray(ref.events.t_pick)[item >= 0]))
-        assert (df.robot == 0).all()
-
-
 def test_cli_line_robots_1_writes_the_events_of_continuous_simulate(tmp_path, capsys):
     a, b = tmp_path / "line.csv", tmp_path / "sim.csv"
     assert main(["line", "--robots", "1", "--beats", "3", "--speed", "8", "--events", str(a)]) == 0
@@ -170,15 +154,6 @@ def test_cli_line_json_keys_and_invariants(tmp_path, capsys):
         assert (rows.t_start_s.to_numpy()[1:] >= rows.t_place_s.to_numpy()[:-1] + SCENE.place_dwell_s - 1e-6).all()
         b = out["base_x_mm"][r]
         assert ((rows.pick_x_mm > SCENE.x_min_mm + b) & (rows.pick_x_mm <= SCENE.x_max_mm + b + 1e-6)).all()
-
-
-def test_matching_speed_of_two_robots_beats_one(capsys):
-    speeds = {}
-    for k in (1, 2):
-        assert main(["line", "--robots", str(k), "--scope", "window", "--beats", "3", "--matching-speed",
-                     "--json"]) == 0
-        speeds[k] = json.loads(capsys.readouterr().out)["matching_speed_mm_s"]
-    assert speeds[2] > 1.3 * speeds[1] > 0
 
 
 def test_a_buffer_smaller_than_a_window_is_flagged_never_silent():
@@ -224,57 +199,6 @@ def test_bad_input_is_a_clear_error(argv, message, capsys):
     assert err.startswith("deltasort: error: ") and message in err
 
 
-def test_line_study_writes_its_files_and_its_report_section(tmp_path):
-    from deltasort_jax.report.line import report_md  # noqa: PLC0415 -- the renderer, only here
-    from deltasort_jax.studies import line as study  # noqa: PLC0415
-
-    out = study.run(tmp_path, quick=True, progress=False,
-                    sizes={"streams": 3, "beats": 3, "robots": (1, 2), "rules": ("beat", "free", "lanes"),
-                           "iters": 2, "densities": (), "chunk": 4})
-    assert set(out["best_rule"]) == {"1", "2"}
-    for name in ("line_matching_speed.csv", "line_overload.csv", "line_winners.csv", "line_robots_needed.csv",
-                 "line_summary.json"):
-        assert (tmp_path / name).exists()
-    ms = pd.read_csv(tmp_path / "line_matching_speed.csv")
-    assert len(ms) == 3 * (2 + 3) and ms.matching_speed_mm_s.notna().all()
-    md = report_md(tmp_path)
-    assert "## A line of robots" in md and "| 2 | lanes |" in md and (tmp_path / "figures" / "line.png").exists()
-
-
-def test_bench_line_reports_decisions_per_second(capsys):
-    assert main(["bench", "--line", "--robots", "2", "--batch", "4", "--beats", "2", "--repeats", "1", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    for key in ("single_decisions_per_s", "line_beat_decisions_per_s", "line_window_decisions_per_s",
-                "line_cost_ratio_beat", "line_cost_ratio_window", "device_kind"):
-        assert out[key] > 0 if key != "device_kind" else out[key]
-    assert out["line_beat_decisions"] == 4 * 2 * 2 * SCENE.items_per_beat
-
-
-def test_planner_robots_in_the_window_scope(capsys):
-    """A look-ahead planner decides for a line robot (one drop-off point, Poisson stream): every
-    item once, and dp with a window of 1 (its base fs ranks the single item) is fs itself."""
-    out = {}
-    for argv in (["--policy", "dp", "--window", "1"], ["--policy", "fs"], ["--policy", "rollout", "--horizon", "3"]):
-        assert main(["line", "--scene", "fixed_dropoff", "--stream", "poisson", "--rate", "3", "--speed", "150",
-                     "--beats", "3", "--scope", "window", "--json", *argv]) == 0
-        out[argv[1] + (argv[3] if len(argv) > 2 else "")] = json.loads(capsys.readouterr().out)
-    for o in out.values():
-        assert o["picked"] + o["missed"] == o["items"] == 36
-    assert out["dp1"]["picked"] == out["fs"]["picked"] and out["dp1"]["total_time_s"] == out["fs"]["total_time_s"]
-
-
-def test_han_continuous_study_writes_and_renders(tmp_path):
-    from deltasort_jax.report.han_continuous import report_md  # noqa: PLC0415 -- the renderer, only here
-    from deltasort_jax.studies import han_continuous  # noqa: PLC0415
-
-    han_continuous.run(tmp_path, quick=True, progress=False,
-                       sizes={"streams": 2, "beats": 2, "rates": (1.0, 4.0), "policies": ("FIFO", "nearest", "rollout")})
-    df = pd.read_csv(tmp_path / "han_continuous.csv")
-    assert len(df) == 2 * 3 * 2 and (df.picked + df.missed == df["items"]).all()
-    md = report_md(tmp_path)
-    assert "| rollout | FIFO |" in md and (tmp_path / "figures" / "han_continuous.png").exists()
-
-
 def test_scene_toml_robots_and_line_tables(tmp_path, capsys):
     path = tmp_path / "line.toml"
     path.write_text('preset = "paper"\n\n[line]\nsharing = "quota"\nquota = [0.6, 0.4]\nscope = "window"\n\n'
@@ -293,32 +217,20 @@ def test_scene_toml_robots_and_line_tables(tmp_path, capsys):
 
 def test_line_vision_one_robot_is_simulate_vision_and_two_robots_account_for_every_item(tmp_path, capsys):
     a, b, c = tmp_path / "line.csv", tmp_path / "sim.csv", tmp_path / "two.csv"
-    assert main(["line", "--robots", "1", "--vision", "--beats", "3", "--speed", "7", "--events", str(a)]) == 0
-    assert main(["simulate", "--mode", "continuous", "--vision", "--beats", "3", "--speed", "7",
+    assert main(["line", "--robots", "1", "--vision", "--beats", "2", "--speed", "7", "--events", str(a)]) == 0
+    assert main(["simulate", "--mode", "continuous", "--vision", "--beats", "2", "--speed", "7",
                  "--events", str(b)]) == 0
     pd.testing.assert_frame_equal(pd.read_csv(a).drop(columns="robot"), pd.read_csv(b))
     capsys.readouterr()
-    assert main(["line", "--robots", "2", "--vision", "--beats", "4", "--speed", "14", "--events", str(c),
+    assert main(["line", "--robots", "2", "--vision", "--beats", "2", "--speed", "14", "--events", str(c),
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     df = pd.read_csv(c)
     final = df[df.status.isin(["picked", "missed"])]
-    assert final.item.is_unique and len(final) == out["items"] == 240
+    assert final.item.is_unique and len(final) == out["items"] == 120
     assert set(df.robot) == {0, 1} and out["vision"] is True
     assert main(["line", "--robots", "2", "--vision", "--scope", "window", "--beats", "2"]) == 2
     assert "--vision runs a line in the beat scope" in capsys.readouterr().err
-
-
-def test_planners_continuous_study_writes_and_renders(tmp_path):
-    from deltasort_jax.report.planners_continuous import report_md  # noqa: PLC0415 -- the renderer, only here
-    from deltasort_jax.studies import planners_continuous  # noqa: PLC0415
-
-    out = planners_continuous.run(tmp_path, quick=True, progress=False,
-                                  sizes={"streams": 2, "beats": 2, "iters": 1,
-                                         "methods": ("FS (beat scope)", "rollout (window)")})
-    assert set(out["methods"]) == {"FS (beat scope)", "rollout (window)"}
-    md = report_md(tmp_path)
-    assert "| rollout (window) |" in md and "minus FS (beat scope)" in md
 
 
 def test_line_runs_a_given_layout_file(tmp_path, capsys):

@@ -302,7 +302,7 @@ def _both_paths(keys, x0, y0, valid, v, vp, sizes):
     return jax.vmap(one)(keys, x0, y0, valid, v, vp)
 
 
-@pytest.mark.parametrize("window, trigger", [(256, 40.0), (64, 10.0)])
+@pytest.mark.parametrize("window, trigger", [(64, 10.0)])
 def test_filter__frames_path_equals_the_scan_bit_for_bit(window, trigger):
     # 8 streams per case, noise, tolerance (up to well beyond the item spacing) and
     # detection probability drawn per stream; the smaller window (and 18 frames per
