@@ -165,6 +165,19 @@ def single_beat_fn(policy: str):
     return fn
 
 
+def best_of(fn, repeats: int) -> tuple[float, object]:
+    """Call ``fn()`` once (compilation, warm-up), then ``repeats`` timed times (each until its
+    output is ready); returns the best wall time (s) and the last output."""
+    out = fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        jax.block_until_ready(out)
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
 def _time_it(fn, repeats):
     best = float("inf")
     for _ in range(repeats):

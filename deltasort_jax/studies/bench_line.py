@@ -16,7 +16,6 @@ the line's (the issue's target: at most 2).
 from __future__ import annotations
 
 import functools
-import time
 
 import jax
 import jax.numpy as jnp
@@ -28,7 +27,7 @@ from ..model.scene import make_params
 from ..runtime.line import line_params, line_spec, make_line, sorted_stream
 from ..runtime.parallel import batch_apply
 from ..runtime.sweeps import beats_for_seeds
-from .bench import device_info
+from .bench import best_of, device_info
 from .context import check_count
 
 DEFAULT_STREAMS = 1000
@@ -64,17 +63,6 @@ def _window_fn(spec):
     return fn
 
 
-def _timed(fn, repeats: int):
-    out = fn()  # compile
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        jax.block_until_ready(out)
-        best = min(best, time.perf_counter() - t0)
-    return best, out
-
-
 def bench_line(scene, *, robots: int = 3, streams: int = DEFAULT_STREAMS, boxes: int = DEFAULT_BOXES,
                policy: str = "greedy", sharing: str = "free", speed: float | None = None, seed: int = 0,
                repeats: int = 2, chunk: int = DEFAULT_CHUNK, devices: int | None = None) -> dict:
@@ -98,19 +86,19 @@ def bench_line(scene, *, robots: int = 3, streams: int = DEFAULT_STREAMS, boxes:
     seeds = seed + np.arange(streams)
     single = beats_for_seeds(seeds, scene, boxes, True, np.float32)
     p1 = make_params(scene, "bottom_to_top", float(scene.belt_speed_mm_s), dtype=np.float32)
-    t_single, out1 = _timed(lambda: batch_apply(_single_fn(policy), (single,), (p1,), **common), repeats)
+    t_single, out1 = best_of(lambda: batch_apply(_single_fn(policy), (single,), (p1,), **common), repeats)
     lay = beats_for_seeds(seeds, scene, boxes * robots, True, np.float32)
     beat_cfg = make_line(scene, robots, scope="beat", policy=policy)
     spec_b = line_spec(scene, beat_cfg)
     lp_b = line_params(scene, beat_cfg, None, np.float32)
-    t_beat, out_b = _timed(lambda: batch_apply(_beats_fn(spec_b), (lay,), (params, lp_b), **common), repeats)
+    t_beat, out_b = best_of(lambda: batch_apply(_beats_fn(spec_b), (lay,), (params, lp_b), **common), repeats)
     win_cfg = make_line(scene, robots, scope="window", sharing=sharing, policy=policy,
                         **({"quota": [1.0 / robots] * robots} if sharing == "quota" else {}))
     items, _ = sorted_stream(lay)
     owner = item_owners(items[..., 1], win_cfg.sharing, robots, win_cfg.quota, win_cfg.lanes_y_mm)
     spec_w = line_spec(scene, win_cfg, items)
     lp_w = line_params(scene, win_cfg, None, np.float32)
-    t_win, out_w = _timed(lambda: batch_apply(_window_fn(spec_w), (items, owner), (params, lp_w), **common), repeats)
+    t_win, out_w = best_of(lambda: batch_apply(_window_fn(spec_w), (items, owner), (params, lp_w), **common), repeats)
     if np.any(out_w["overflow"]):
         raise RuntimeError("a line window overflowed its buffer or ran out of decisions")
     d1 = float(np.sum(out1["decisions"]))

@@ -18,7 +18,6 @@ any size, e.g. 100,000 beats, runs in bounded memory). ``front_end_share`` is
 from __future__ import annotations
 
 import functools
-import time
 
 import jax
 import numpy as np
@@ -30,7 +29,7 @@ from ..engine.vision import vision_sizes
 from ..model.scene import make_params
 from ..runtime.frontend import camera_keys, filter_kernel, stream_layouts_for_seeds, vision_rows
 from ..runtime.parallel import batch_apply
-from .bench import device_info
+from .bench import best_of, device_info
 from .context import check_count
 
 DEFAULT_STREAMS = 1000
@@ -54,17 +53,6 @@ def _sensed_fn(policy: str, sizes):
         return {"missed": (r.cause >= 0).sum(), "t_end": r.result.t_end_s.max()}
 
     return fn
-
-
-def _timed(fn, repeats: int) -> tuple[float, object]:
-    out = fn()  # compile (and warm the chunk's programs)
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        jax.block_until_ready(out)
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_BEATS, policy: str = "greedy",
@@ -94,11 +82,11 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
     speeds = np.full(streams, speed, np.float32)
     common = dict(chunk_size=chunk, min_chunk=chunk, devices=devices)
 
-    t_filter, _ = _timed(lambda: batch_apply(filter_kernel(sizes), (layouts, keys, speeds, vp), **common), repeats)
-    t_frames, _ = _timed(lambda: batch_apply(filter_kernel(sizes, "frames"), (layouts, keys, speeds, vp), **common),
+    t_filter, _ = best_of(lambda: batch_apply(filter_kernel(sizes), (layouts, keys, speeds, vp), **common), repeats)
+    t_frames, _ = best_of(lambda: batch_apply(filter_kernel(sizes, "frames"), (layouts, keys, speeds, vp), **common),
                          repeats)
-    t_engine, eng = _timed(lambda: batch_apply(_engine_fn(policy), (layouts,), (params,), **common), repeats)
-    t_sensed, sen = _timed(lambda: batch_apply(_sensed_fn(policy, sizes), (layouts, keys, vp), (params,), **common),
+    t_engine, eng = best_of(lambda: batch_apply(_engine_fn(policy), (layouts,), (params,), **common), repeats)
+    t_sensed, sen = best_of(lambda: batch_apply(_sensed_fn(policy, sizes), (layouts, keys, vp), (params,), **common),
                            repeats)
     total_beats = streams * beats
     return {
