@@ -428,11 +428,8 @@ def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam:
 def _robot_boxes(df: pd.DataFrame, robot_of_beat: np.ndarray, robots: int) -> None:
     """Beat scope: add the ``robot`` column (the robot that filled each row's box) and make
     ``beat`` that robot's box number, in place."""
-    box_no = np.zeros(len(robot_of_beat), np.int64)
-    seen = np.zeros(robots, np.int64)
-    for i, r in enumerate(robot_of_beat):  # host side: the box number of each beat for its robot
-        box_no[i] = seen[r]
-        seen[r] += 1
+    mine = robot_of_beat[:, None] == np.arange(robots)[None, :]  # (B, K)
+    box_no = (np.cumsum(mine, axis=0) - 1)[np.arange(len(robot_of_beat)), robot_of_beat]  # earlier boxes of its robot
     beat = df["beat"].to_numpy(np.int64)
     df["robot"] = robot_of_beat[beat]
     df["beat"] = box_no[beat]
