@@ -176,6 +176,62 @@ class BeatTables(NamedTuple):
     entry_t: Any
     cross_t: Any
     deadline: Any
+    sure_x: Any = None
+
+
+# lanes of an item-major batch of single beats (:func:`simulate_beats`) whose reachability
+# is tested exactly at every step; the others only when one of them is near x_min
+_EXACT_LANES = 16
+# relative and absolute margin (mm) of :func:`sure_reach_x`: far above float32 rounding of
+# the reachability test, far below the width of the band that gets the exact test
+_SURE_REL, _SURE_ABS_MM = 1e-3, 1e-2
+
+
+def sure_reach_x(sources_xy, y_lo, y_hi, params: Params):
+    """An x beyond which every item with y in [y_lo, y_hi] passes
+    :func:`deltasort_jax.model.motion.reachable` from every one of ``sources_xy``.
+
+    The longest move from a source to the line ``x = x_min`` at those y takes
+    ``T_max``; an item further than ``v T_max`` from ``x_min`` can be met before it
+    (eq. 9's contraction, :func:`deltasort_jax.model.motion.reachable`). The relative
+    and absolute margins keep the float32 test on the same side (its relative
+    rounding is ~1e-7, the margin 1e-3).
+
+    Args:
+        sources_xy: (S, 2, *P) where the robot may leave from (a single beat's start and
+            its slots), mm.
+        y_lo, y_hi: (*P) the items' y range, mm.
+    Returns:
+        (*P) x, mm.
+    """
+    dx = params.x_min_mm - sources_xy[:, 0]
+    dy = jnp.maximum(jnp.abs(y_lo - sources_xy[:, 1]), jnp.abs(y_hi - sources_xy[:, 1]))
+    d_far = jnp.max(jnp.sqrt(dx * dx + dy * dy), axis=0)
+    band = params.belt_speed_mm_s * move_duration(d_far, params)
+    return params.x_min_mm + band * (1.0 + _SURE_REL) + _SURE_ABS_MM
+
+
+def _reach_now(carry: StepCarry, x_now, y0, params: Params, sure_x):
+    """:func:`deltasort_jax.model.motion.reachable` of every lane at one step of an
+    item-major batch of single beats: exactly on the first :data:`_EXACT_LANES` lanes;
+    the rest are reachable when every pending one lies beyond ``sure_x``
+    (:func:`sure_reach_x`), else (any beat of the batch) all lanes are tested. Beats
+    sorted by x (as drawn) put the items near x_min in the first lanes, so the full
+    test almost never runs; the values are the full test's either way."""
+    head = _EXACT_LANES
+
+    def full():
+        return reachable(carry.robot_xy, x_now, y0, params)
+
+    if x_now.shape[0] <= head:
+        return full()
+
+    def part():
+        first = reachable(carry.robot_xy, x_now[:head], y0[:head], params)
+        return jnp.concatenate([first, jnp.ones(x_now[head:].shape, bool)])
+
+    sure = jnp.all((x_now[head:] > sure_x) | carry.done[head:])
+    return jax.lax.cond(sure, part, full)
 
 
 def beat_tables(x0, y0, params: Params, robot_xy, tabulate: bool = True) -> BeatTables:
@@ -212,6 +268,21 @@ def _col(a, nb: int):
     return a.reshape(a.shape + (1,) * nb)
 
 
+def _trail(a, lead: int, nb: int):
+    """``a`` (``lead`` leading axes, then none or all of the ``nb`` batch axes) with the
+    missing trailing unit axes: per-beat arrays of a batch of beats (item-major, batch
+    axes trailing, :func:`simulate_beats`) already carry them, shared ones do not."""
+    return a.reshape(a.shape + (1,) * (lead + nb - a.ndim))
+
+
+def _at(a, j):
+    """``a[j]`` along the item axis: ``a`` (N,) shared by every plan, or (N, *P) one
+    column per beat of an item-major batch (then a gather along axis 0)."""
+    if a.ndim == 1:
+        return a[j]
+    return jnp.take_along_axis(a, j[None], axis=0)[0]
+
+
 def _candidates(t, done, reach, entry_t):
     """The candidate mask at t and the pending items found lost at t.
 
@@ -219,11 +290,13 @@ def _candidates(t, done, reach, entry_t):
     :func:`deltasort_jax.model.motion.meet_deadline`, or
     :func:`deltasort_jax.model.motion.reachable` at the items' positions then); an item is
     inside once t reaches its entry time (x0 - v t <= x_max), so an item the robot
-    waited for is inside at that instant whatever the rounding.
+    waited for is inside at that instant whatever the rounding. ``entry_t`` None: every
+    item is inside (a beat that never waits).
     """
     pending = ~done
     ok = reach(t)
-    return pending & ok & (t >= entry_t), pending & ~ok
+    cand = pending & ok if entry_t is None else pending & ok & (t >= entry_t)
+    return cand, pending & ~ok
 
 
 def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, policy: str,
@@ -257,13 +330,16 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
         n_slots = sense.slots_xy.shape[0]
         slot_xy = sense.slots_xy[jnp.minimum(carry.filled, n_slots - 1)]
     nb = priority.ndim - 1
-    col = functools.partial(_col, nb=nb)
+    col = functools.partial(_trail, lead=1, nb=nb)
     pol = get_policy(policy)
     inf = jnp.array(jnp.inf, dtype=x0.dtype)
     entry_t, cross_t = col(tables.entry_t), col(tables.cross_t)
-    if tables.deadline is None:  # one plan: test where the items are at t
+    if tables.deadline is None:  # one plan (or a batch of beats): test where the items are at t
         def reach(t):
-            return reachable(carry.robot_xy, x0 - params.belt_speed_mm_s * t, y0, params)
+            x_now = x0 - params.belt_speed_mm_s * t
+            if tables.sure_x is None:
+                return reachable(carry.robot_xy, x_now, y0, params)
+            return _reach_now(carry, x_now, y0, params, tables.sure_x)
     else:
         deadline = jnp.moveaxis(tables.deadline[carry.src], -1, 0) if wait else col(row)  # (N, *P)
 
@@ -271,7 +347,8 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
             return t < deadline
 
     # 1. candidates now; pending items that cannot be met any more are lost
-    cand, lost_now = _candidates(carry.t, carry.done, reach, entry_t)
+    # a beat that never waits has every item inside from its start (see ``wait``)
+    cand, lost_now = _candidates(carry.t, carry.done, reach, entry_t if wait or sense is not None else None)
     lost_t = jnp.where(lost_now, jnp.minimum(cross_t, carry.t), carry.lost_t)
     carry = carry._replace(done=carry.done | lost_now, lost_t=lost_t)
 
@@ -308,7 +385,7 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
         return _sensed_outcome(carry, t, j, has & (carry.filled < n_slots), slot_xy, x0, y0, params, sense)
 
     slot_c = col(slot_xy)
-    pick_xy, t_pick, s1, s2, t_place = _moves(carry.robot_xy, x0[j], y0[j], t, slot_c, params)
+    pick_xy, t_pick, s1, s2, t_place = _moves(carry.robot_xy, _at(x0, j), _at(y0, j), t, slot_c, params)
     t_free = t_place + params.place_dwell_s
 
     nan = jnp.array(jnp.nan, dtype=x0.dtype)
@@ -399,7 +476,7 @@ def initial_carry(n: int, n_pad: int, t0, robot_xy, plan_shape: tuple = ()) -> S
     nb = len(plan_shape)
     return StepCarry(
         t=jnp.full(plan_shape, t0, dtype),
-        robot_xy=jnp.broadcast_to(_col(robot_xy, nb), (2, *plan_shape)),
+        robot_xy=jnp.broadcast_to(_trail(robot_xy, 1, nb), (2, *plan_shape)),
         done=jnp.broadcast_to(_col(jnp.arange(n_pad) >= n, nb), (n_pad, *plan_shape)),
         lost_t=jnp.full((n_pad, *plan_shape), jnp.inf, dtype=dtype),
         src=jnp.zeros(plan_shape, jnp.int32),
@@ -498,6 +575,73 @@ def simulate_beat(
         lost_t=lost_t,
         robot_xy=carry.robot_xy,
         taken=carry.taken,
+    )
+
+
+def _to_trailing(params: Params, batched: bool) -> Params:
+    """``params`` with the batch axis of every field moved from the front to the end
+    (scalars (B,), slots (M, 2, B), start (2, B)); unchanged if not ``batched``."""
+    if not batched:
+        return params
+    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(jnp.asarray(a), 0, -1), params)
+
+
+def simulate_beats(layouts, params: Params, policy: str = "greedy", priority=None) -> BeatResult:
+    """B independent single beats at once: ``jax.vmap`` of :func:`simulate_beat` (with
+    ``wait=False``: every item inside the workspace at the start), computed item-major.
+
+    The beats are columns of (N, B) arrays and :func:`beat_step` runs on all of them
+    with the batch axis trailing, so the least-cost search of a step is an elementwise
+    min over the item rows across contiguous beats (where a ``vmap`` reduces each beat's
+    short row on its own), and the reachability test of a step is exact on the first
+    lanes only while every other pending item lies beyond :func:`sure_reach_x` (always
+    the case for beats sorted by x; the full test otherwise). Same choices as the
+    vmapped :func:`simulate_beat` (tested); XLA may round the times differently in the
+    last float32 bit.
+
+    Args:
+        layouts: (B, N, 2) beats, x ascending per beat, at t = 0.
+        params: :class:`Params`, unbatched or with a leading axis B on every field (each
+            beat its own parameters, :func:`deltasort_jax.runtime.evaluate.broadcast_params`).
+        policy: a registered policy name (static).
+        priority: (B, N) ranks for the ``order`` policy (default: item index).
+    Returns:
+        :class:`BeatResult` with a leading axis B on every field (events (B, M, ...)).
+    """
+    dtype = params.belt_speed_mm_s.dtype
+    layouts = jnp.asarray(layouts, dtype=dtype)
+    b, n, _ = layouts.shape
+    batched = jnp.ndim(params.belt_speed_mm_s) == 1
+    pt = _to_trailing(params, batched)
+    n_pad = -(-n // _LANES) * _LANES
+    rows = ((0, n_pad - n), (0, 0))
+    x0 = jnp.pad(layouts[:, :, 0].T, rows, constant_values=_FAR_MM)
+    y0 = jnp.pad(layouts[:, :, 1].T, rows)
+    priority = jnp.broadcast_to(jnp.arange(n), (b, n)) if priority is None else jnp.asarray(priority)
+    priority = jnp.pad(priority.T, rows, constant_values=n_pad)
+    start = jnp.asarray(pt.start_xy_mm, dtype)
+    carry = initial_carry(n, n_pad, 0.0, start, (b,))
+    slots = jnp.asarray(pt.slots_mm, dtype)  # (M, 2[, B])
+    sources = jnp.concatenate([_trail(start, 1, 1)[None], _trail(slots, 2, 1)])  # (M + 1, 2, 1 or B)
+    real_y = layouts[:, :, 1].T
+    sure_x = sure_reach_x(sources, jnp.min(real_y, axis=0), jnp.max(real_y, axis=0), pt)
+    tables = BeatTables(entry_t=entry_time(x0, pt), cross_t=cross_time(x0, pt), deadline=None, sure_x=sure_x)
+    step = functools.partial(beat_step, x0=x0, y0=y0, priority=priority, params=pt, policy=policy,
+                             tables=tables, wait=False)
+    carry, ev = jax.lax.scan(step, carry, (slots, None))
+    front = lambda a: jnp.moveaxis(a, -1, 0)  # batch axis first again
+    lost_t = jnp.where(~carry.done, carry.t, carry.lost_t)[:n]
+    strokes = jnp.nansum(ev.pick_path, axis=0) + jnp.nansum(ev.place_path, axis=0)
+    return BeatResult(
+        beat_time_s=carry.t,
+        t_begin_s=jnp.zeros_like(carry.t),
+        t_end_s=carry.t,
+        strokes_mm=strokes,
+        misses=n - carry.filled,
+        events=jax.tree_util.tree_map(front, ev),
+        lost_t=front(lost_t),
+        robot_xy=front(carry.robot_xy),
+        taken=None,
     )
 
 

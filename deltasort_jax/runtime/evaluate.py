@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import soft
-from ..engine.simulate import simulate_beat, simulate_run
+from ..engine.simulate import simulate_beats, simulate_run
 from ..model.scene import Params
 from .parallel import batch_apply
 
@@ -83,16 +83,17 @@ def broadcast_params(params: Params, b: int) -> Params:
 
 @functools.cache
 def beat_summary_fn(policy: str):
-    """Per-example function ``fn(items_xy (N, 2), params, priority (N,)) ->``
-    :class:`BeatSummary` of one single beat (one object per policy, so
+    """Batched function ``fn(layouts (b, N, 2), params (b, ...), priority (b, N)) ->``
+    :class:`BeatSummary` of b single beats, item-major
+    (:func:`~deltasort_jax.engine.simulate.simulate_beats`; one object per policy, so
     :func:`~deltasort_jax.runtime.parallel.batch_apply` reuses its programs)."""
 
-    def one(items_xy, params, priority):
-        r = simulate_beat(items_xy, params, policy, priority=priority, wait=False)
+    def many(layouts, params, priority):
+        r = simulate_beats(layouts, params, policy, priority=priority)
         return BeatSummary(r.beat_time_s, r.misses, r.strokes_mm, r.events.t_start, r.events.item,
                            r.events.pick_xy)
 
-    return one
+    return many
 
 
 def single_beats(layout_xy, params: Params, policy: str, priority=None, progress=None) -> BeatSummary:
@@ -115,7 +116,8 @@ def single_beats(layout_xy, params: Params, policy: str, priority=None, progress
         priority = np.broadcast_to(np.arange(n, dtype=np.int32), (b, n))
     priority = np.asarray(priority, np.int32)
     return batch_apply(beat_summary_fn(policy), (layout, params, priority), chunk_size=BEAT_CHUNK,
-                       progress=progress, fast_compile=True, min_chunk=BEAT_CHUNK, devices=1)
+                       progress=progress, fast_compile=True, min_chunk=BEAT_CHUNK, devices=1,
+                       vectorize="batched")
 
 
 def fs_beats(layout_xy, params: Params, progress=None) -> BeatSummary:

@@ -79,7 +79,7 @@ def compiler_options(fast_compile: bool) -> dict | None:
     return _FAST_CPU_OPTIONS if fast_compile and jax.default_backend() == "cpu" else None
 
 
-def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize: bool) -> tuple[Callable, Mesh]:
+def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize) -> tuple[Callable, Mesh]:
     key = (fn, n_devices, fast_compile, vectorize)
     if key not in _COMPILED:
         mesh = Mesh(np.array(get_devices(n_devices)), ("batch",))
@@ -87,6 +87,11 @@ def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize: bool)
         replicated = NamedSharding(mesh, PartitionSpec())
 
         def run(batched, shared):
+            if vectorize == "batched":
+                # fn takes a whole slice: each device runs it on its own (no collectives)
+                local = jax.shard_map(lambda b, s: fn(*b, *s), mesh=mesh, in_specs=(PartitionSpec("batch"),
+                                      PartitionSpec()), out_specs=PartitionSpec("batch"), check_vma=False)
+                return local(batched, shared)
             if vectorize:
                 return jax.vmap(lambda *ex: fn(*ex, *shared))(*batched)
             return jax.lax.map(lambda ex: fn(*ex, *shared), batched)
@@ -157,7 +162,7 @@ def batch_apply(
     progress: Callable[[int], Any] | None = None,
     fast_compile: bool = False,
     min_chunk: int | None = None,
-    vectorize: bool = True,
+    vectorize: bool | str = True,
 ):
     """Evaluate ``fn(*example, *shared)`` over the leading axis of ``batched``.
 
@@ -186,12 +191,18 @@ def batch_apply(
         vectorize: ``jax.vmap`` over a chunk's examples; False: ``jax.lax.map``, one
             example after the other inside the compiled chunk (the memory of one
             example's intermediates, and the values of ``fn`` compiled unbatched --
-            XLA can round a vectorised program differently in the last bit).
+            XLA can round a vectorised program differently in the last bit);
+            ``"batched"``: ``fn`` is already vectorised -- it takes every batched array
+            with its leading axis (each device's slice of the chunk, ``jax.shard_map``)
+            and returns outputs with that axis (e.g.
+            :func:`deltasort_jax.engine.simulate.simulate_beats`, item-major).
     Returns:
         The outputs as numpy arrays, batch axis B - start, or ``None`` if ``on_chunk``
         is given (outputs then go only to the callback, memory stays bounded) or no
         example is left.
     """
+    if vectorize not in (True, False, "batched"):
+        raise ValueError(f"vectorize must be True, False or 'batched', got {vectorize!r}")
     total = batch_size_of(batched)
     n_dev = len(get_devices(devices))
     n_proc, me = distributed.process_count(), distributed.process_index()

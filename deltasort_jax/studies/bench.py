@@ -39,6 +39,7 @@ from ..engine.simulate import (
     beat_tables,
     initial_carry,
     simulate_beat,
+    simulate_beats,
     simulate_run,
     simulate_run_jit,
 )
@@ -154,13 +155,13 @@ def run_bench(scene, policy: str, batch: int | None = None, *, order: str = "bot
 # ---------------------------------------------------------------------------------
 @functools.cache
 def single_beat_fn(policy: str):
-    """Per-beat function (items (N,2), params) -> beat time, for batch_apply: the
-    single-mode program of :func:`deltasort_jax.engine.simulate.simulate_run` (no waiting
-    pass: every item of a single beat is inside the workspace at its start; the same
-    beat times, tested)."""
+    """Batched function (layouts (b, N, 2), params) -> beat times (b,), for batch_apply
+    (``vectorize="batched"``): the program the studies' single beats run
+    (:func:`deltasort_jax.runtime.evaluate.single_beats`: the item-major
+    :func:`deltasort_jax.engine.simulate.simulate_beats`)."""
 
-    def fn(items_xy, params):
-        return simulate_beat(items_xy, params, policy, wait=False).beat_time_s
+    def fn(layouts, params):
+        return simulate_beats(layouts, params, policy).beat_time_s
 
     return fn
 
@@ -209,10 +210,10 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
            "devices": n_all, **device_info(), "dtype": "float32", "baseline": "numpy_batch"}
     for label, ndev in (("1device", 1), ("all", n_all)):
         t0 = time.perf_counter()
-        res = batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=ndev)
+        res = batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=ndev, vectorize="batched")
         compile_s = time.perf_counter() - t0
         wall = _time_it(lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size,
-                                                    devices=nd), repeats)
+                                                    devices=nd, vectorize="batched"), repeats)
         suffix = "" if label == "all" else "_1device"
         out[f"compile_s{suffix}"] = round(compile_s - wall, 4)
         out[f"beats_per_s{suffix}"] = batch / wall
