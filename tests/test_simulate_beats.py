@@ -42,7 +42,7 @@ def test_simulate_beats__equals_the_vmapped_engine_with_per_beat_params(policy):
     layouts = np.asarray(random_beats(jax.random.PRNGKey(3), SCENE, b, dtype=jnp.float32))
     speeds = np.repeat([7.0, 20.0, 40.0], b // 3)
     orders = ["bottom_to_top", "top_to_bottom"] * (b // 2)
-    params = stack_params([make_params(SCENE, o, v, dtype=np.float32) for o, v in zip(orders, speeds)])
+    params = stack_params([make_params(SCENE, o, v, dtype=np.float32) for o, v in zip(orders, speeds, strict=True)])
     rng = np.random.default_rng(0)
     priority = np.stack([rng.permutation(SCENE.items_per_beat) for _ in range(b)]).astype(np.int32)
     got = jax.jit(lambda xy, p, pr: simulate_beats(xy, p, policy, priority=pr))(layouts, params, priority)
