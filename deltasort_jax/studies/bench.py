@@ -188,6 +188,23 @@ def _time_it(fn, repeats):
     return best
 
 
+def interleaved_best(fns: dict, repeats: int) -> dict:
+    """The best wall time (s) of each of ``fns`` (name -> callable returning host arrays or
+    ready device arrays), timed round-robin ``repeats`` times after one untimed call each:
+    the engine and its baseline see the same machine within every round, so a ratio is
+    not skewed by a load that comes and goes between them (the shared CPUs of a cloud
+    machine vary by up to 2x from minute to minute)."""
+    for fn in fns.values():
+        jax.block_until_ready(fn())
+    best = {name: float("inf") for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
 def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0, repeats=3,
                  chunk_size=8192, numpy_batch=None):
     """Benchmark one policy on ``batch`` random single beats (float32).
@@ -208,22 +225,27 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     n_all = len(get_devices())
     out = {"policy": policy, "mode": "single", "order": order, "belt_speed_mm_s": speed, "batch": batch,
            "devices": n_all, **device_info(), "dtype": "float32", "baseline": "numpy_batch"}
-    for label, ndev in (("1device", 1), ("all", n_all)):
+    engine = {label: (lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=nd,
+                                                  vectorize="batched"))
+              for label, ndev in (("1device", 1), ("all", n_all))}
+    compile_s = {}
+    for label, run in engine.items():
         t0 = time.perf_counter()
-        res = batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=ndev, vectorize="batched")
-        compile_s = time.perf_counter() - t0
-        wall = _time_it(lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size,
-                                                    devices=nd, vectorize="batched"), repeats)
-        suffix = "" if label == "all" else "_1device"
-        out[f"compile_s{suffix}"] = round(compile_s - wall, 4)
-        out[f"beats_per_s{suffix}"] = batch / wall
-        out[f"seconds_per_beat{suffix}"] = wall / batch
-    out["mean_beat_time_s"] = float(np.mean(res))
+        res = run()
+        compile_s[label] = time.perf_counter() - t0
     # NumPy batch-vectorized implementation of the same policy, same layouts and dtype
     nb = batch if numpy_batch is None else min(batch, numpy_batch)
     np_params = make_params(scene, order, speed, dtype=np.float32)
-    ref = simulate_single_beats_numpy(layouts[:nb], np_params, policy)  # warm (first-call costs)
-    t_np = _time_it(lambda: simulate_single_beats_numpy(layouts[:nb], np_params, policy), repeats)
+    ref = simulate_single_beats_numpy(layouts[:nb], np_params, policy)
+    best = interleaved_best({**engine, "numpy": lambda: simulate_single_beats_numpy(layouts[:nb], np_params,
+                                                                                     policy)}, repeats)
+    for label in engine:
+        suffix = "" if label == "all" else "_1device"
+        out[f"compile_s{suffix}"] = round(max(compile_s[label] - best[label], 0.0), 4)
+        out[f"beats_per_s{suffix}"] = batch / best[label]
+        out[f"seconds_per_beat{suffix}"] = best[label] / batch
+    out["mean_beat_time_s"] = float(np.mean(res))
+    t_np = best["numpy"]
     out["numpy_batch"] = nb
     out["numpy_beats_per_s"] = nb / t_np
     out["numpy_mean_beat_time_s"] = float(np.mean(ref["beat_time_s"]))
@@ -282,22 +304,28 @@ def bench_continuous(scene, policy, runs, beats=CONTINUOUS_BEATS, order="bottom_
     n_all = len(get_devices())
     out = {"policy": policy, "mode": "continuous", "order": order, "belt_speed_mm_s": speed, "batch": runs,
            "beats": beats, "devices": n_all, **device_info(), "dtype": "float32", "baseline": "numpy_continuous"}
-    for label, ndev in (("1device", 1), ("all", n_all)):
+    engine = {label: (lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=nd))
+              for label, ndev in (("1device", 1), ("all", n_all))}
+    compile_s = {}
+    for label, run in engine.items():
         t0 = time.perf_counter()
-        total, misses = batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=ndev)
-        compile_s = time.perf_counter() - t0
-        wall = _time_it(lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size,
-                                                    devices=nd), repeats)
+        total, misses = run()
+        compile_s[label] = time.perf_counter() - t0
+    nb = runs if numpy_batch is None else min(runs, numpy_batch)
+    ref = simulate_continuous_runs_numpy(layouts[:nb], params, policy)
+    # the baseline is slow: time it once per round, the engine as often (round-robin)
+    best = interleaved_best({**engine, "numpy": lambda: simulate_continuous_runs_numpy(layouts[:nb], params,
+                                                                                       policy)}, repeats)
+    for label in engine:
         suffix = "" if label == "all" else "_1device"
-        out[f"compile_s{suffix}"] = round(max(compile_s - wall, 0.0), 4)
+        wall = best[label]
+        out[f"compile_s{suffix}"] = round(max(compile_s[label] - wall, 0.0), 4)
         out[f"runs_per_s{suffix}"] = runs / wall
         out[f"beats_per_s{suffix}"] = runs * beats / wall
         out[f"seconds_per_beat{suffix}"] = wall / (runs * beats)
     out["mean_total_time_s"] = float(np.mean(total))
     out["misses"] = int(np.sum(misses))
-    nb = runs if numpy_batch is None else min(runs, numpy_batch)
-    ref = simulate_continuous_runs_numpy(layouts[:nb], params, policy)
-    t_np = _time_it(lambda: simulate_continuous_runs_numpy(layouts[:nb], params, policy), 1)
+    t_np = best["numpy"]
     out["numpy_batch"] = nb
     out["numpy_runs_per_s"] = nb / t_np
     out["numpy_beats_per_s"] = nb * beats / t_np
