@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from deltasort_jax.engine.policies import POLICIES, register_policy
 from deltasort_jax.engine.simulate import _EXACT_LANES, simulate_beat, simulate_beats, sure_reach_x
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.motion import reachable
 from deltasort_jax.model.scene import Scene, make_params
-from deltasort_jax.runtime.evaluate import stack_params
+from deltasort_jax.runtime.evaluate import single_beats, stack_params
 from deltasort_jax.runtime.parallel import batch_apply
 
 SCENE = Scene()
@@ -108,3 +109,18 @@ def test_batch_apply_batched__equals_single_beats_padded_and_sharded():
 def test_batch_apply__refuses_an_unknown_vectorize():
     with pytest.raises(ValueError, match="vectorize"):
         batch_apply(lambda x: x, (np.zeros(3),), vectorize="items")
+
+
+def test_single_beats__a_plugin_that_reduces_along_its_last_axis_runs_one_beat_per_lane():
+    # a cost ranking the items by x with argsort (along the last axis): right only when the
+    # last axis is the items, so a plugin runs vmapped unless it says item_major=True
+    name = "rank_by_x_beats_test"
+    if name not in POLICIES:
+        register_policy(name, lambda view, params: jnp.argsort(jnp.argsort(view.x_mm)).astype(jnp.float32))
+    assert not POLICIES[name].item_major and all(POLICIES[p].item_major for p in ("fs", "greedy", "order"))
+    layouts = np.asarray(random_beats(jax.random.PRNGKey(6), SCENE, B, dtype=jnp.float32))
+    params = _per_beat_params(np.full(B, 7.0), ["bottom_to_top"] * B)
+    got = single_beats(layouts, params, name)
+    want = single_beats(layouts, params, "fs")  # the most downstream first is FS
+    np.testing.assert_array_equal(got.item, want.item)
+    np.testing.assert_allclose(got.beat_time_s, want.beat_time_s, rtol=1e-6)

@@ -85,6 +85,13 @@ class Policy:
             cache key, so an edited plugin never reuses stale results.
         needs_plan: it ranks items by a given plan (``priority``), so it runs only where
             a plan is given (the ``order`` policy replaying a planner's order).
+        item_major: the cost function works elementwise over the trailing axes of the
+            view's fields and reduces, if at all, only over axis 0 (the items): a batch
+            of different beats may then run as the columns of one (N, B) view
+            (:func:`deltasort_jax.engine.simulate.simulate_beats`). True for the
+            built-ins; a plugin opts in (``register_policy(..., item_major=True)``), else
+            its batches run one beat per ``vmap`` lane, where an ``argsort`` along the
+            last axis still means the items.
     """
 
     name: str
@@ -94,6 +101,7 @@ class Policy:
     same_as: tuple[str, float] | None = None
     source: str = ""
     needs_plan: bool = False
+    item_major: bool = False
 
     @property
     def engine_policy(self) -> str:
@@ -203,7 +211,7 @@ def check_name(kind: str, name) -> str:
 
 
 def register_policy(name: str, cost_fn: CostFn, *, indexed: bool = False, description: str = "",
-                    same_as: tuple[str, float] | None = None) -> Policy:
+                    same_as: tuple[str, float] | None = None, item_major: bool = False) -> Policy:
     """Register a picking policy under ``name``; returns its :class:`Policy`.
 
     Args:
@@ -215,6 +223,7 @@ def register_policy(name: str, cost_fn: CostFn, *, indexed: bool = False, descri
         indexed: see :class:`Policy`.
         description: one line for the docs and ``--help``.
         same_as: see :class:`Policy`.
+        item_major: see :class:`Policy` (default False: safe for any cost function).
 
     Raises:
         ValueError: a bad or taken name, a cost function that is not callable or
@@ -230,7 +239,8 @@ def register_policy(name: str, cost_fn: CostFn, *, indexed: bool = False, descri
         raise ValueError(f"policy {name!r}: same_as must name a registered policy that is not itself an "
                          f"alias, got {same_as[0]!r}")
     check_cost_fn(name, cost_fn, bool(indexed))
-    return _add(Policy(name, cost_fn, bool(indexed), description, same_as, _source_of(cost_fn)))
+    return _add(Policy(name, cost_fn, bool(indexed), description, same_as, _source_of(cost_fn),
+                       item_major=bool(item_major)))
 
 
 def _add(policy: Policy) -> Policy:
@@ -268,9 +278,9 @@ def check_policy(policy: str, allowed=None) -> str:
 
 # the built-ins (registered without the abstract check: importing the package must not
 # start JAX's backend, so that ``deltasort --devices N`` can still set the device count)
-_add(Policy("fs", fs_cost, description="fixed sequence: the most downstream item first (FS)"))
-_add(Policy("greedy_nc", greedy_nc_cost, same_as=("greedy", 0.0),
+_add(Policy("fs", fs_cost, description="fixed sequence: the most downstream item first (FS)", item_major=True))
+_add(Policy("greedy_nc", greedy_nc_cost, same_as=("greedy", 0.0), item_major=True,
             description="greedy without the cost function: shortest two-move path (eqs. 7-8)"))
-_add(Policy("greedy", greedy_cost, description="greedy with the risk cost of eqs. 11-12 (GRS)"))
-_add(Policy("order", order_cost, indexed=True, description="a given pick order (plans, replays)",
+_add(Policy("greedy", greedy_cost, description="greedy with the risk cost of eqs. 11-12 (GRS)", item_major=True))
+_add(Policy("order", order_cost, indexed=True, item_major=True, description="a given pick order (plans, replays)",
             needs_plan=True))

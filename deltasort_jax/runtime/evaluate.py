@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import soft
-from ..engine.simulate import simulate_beats, simulate_run
+from ..engine.policies import get_policy
+from ..engine.simulate import simulate_beat, simulate_beats, simulate_run
 from ..model.scene import Params
 from .parallel import batch_apply
 
@@ -83,17 +84,24 @@ def broadcast_params(params: Params, b: int) -> Params:
 
 @functools.cache
 def beat_summary_fn(policy: str):
-    """Batched function ``fn(layouts (b, N, 2), params (b, ...), priority (b, N)) ->``
-    :class:`BeatSummary` of b single beats, item-major
-    (:func:`~deltasort_jax.engine.simulate.simulate_beats`; one object per policy, so
-    :func:`~deltasort_jax.runtime.parallel.batch_apply` reuses its programs)."""
+    """``(fn, vectorize)`` for :func:`~deltasort_jax.runtime.parallel.batch_apply`: the
+    :class:`BeatSummary` of single beats. For a policy that is ``item_major``
+    (:class:`~deltasort_jax.engine.policies.Policy`: the built-ins) ``fn(layouts (b, N, 2),
+    params (b, ...), priority (b, N))`` simulates the b beats item-major
+    (:func:`~deltasort_jax.engine.simulate.simulate_beats`, ``vectorize="batched"``); for
+    any other (a plugin whose cost function may reduce along its last axis) one beat per
+    ``vmap`` lane (:func:`~deltasort_jax.engine.simulate.simulate_beat`). One object per
+    policy, so ``batch_apply`` reuses its programs."""
 
-    def many(layouts, params, priority):
-        r = simulate_beats(layouts, params, policy, priority=priority)
+    def summary(r):
         return BeatSummary(r.beat_time_s, r.misses, r.strokes_mm, r.events.t_start, r.events.item,
                            r.events.pick_xy)
 
-    return many
+    if get_policy(policy).item_major:
+        return (lambda layouts, params, priority:
+                summary(simulate_beats(layouts, params, policy, priority=priority))), "batched"
+    return (lambda items_xy, params, priority:
+            summary(simulate_beat(items_xy, params, policy, priority=priority, wait=False))), True
 
 
 def single_beats(layout_xy, params: Params, policy: str, priority=None, progress=None) -> BeatSummary:
@@ -115,9 +123,10 @@ def single_beats(layout_xy, params: Params, policy: str, priority=None, progress
     if priority is None:
         priority = np.broadcast_to(np.arange(n, dtype=np.int32), (b, n))
     priority = np.asarray(priority, np.int32)
-    return batch_apply(beat_summary_fn(policy), (layout, params, priority), chunk_size=BEAT_CHUNK,
+    fn, vectorize = beat_summary_fn(policy)
+    return batch_apply(fn, (layout, params, priority), chunk_size=BEAT_CHUNK,
                        progress=progress, fast_compile=True, min_chunk=BEAT_CHUNK, devices=1,
-                       vectorize="batched")
+                       vectorize=vectorize)
 
 
 def fs_beats(layout_xy, params: Params, progress=None) -> BeatSummary:
