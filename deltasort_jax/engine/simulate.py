@@ -612,41 +612,29 @@ def simulate_beats(layouts, params: Params, policy: str = "greedy", priority=Non
     layouts = jnp.asarray(layouts, dtype=dtype)
     b, n, _ = layouts.shape
     pt = _to_trailing(params, jnp.ndim(params.belt_speed_mm_s) == 1)
-    start = jnp.asarray(pt.start_xy_mm, dtype)
-    return _column_beats(layouts, pt, policy, priority, jnp.zeros((b,), dtype), start, wait=False)
-
-
-def _column_beats(layouts, pt: Params, policy: str, priority, t0, robot_xy, wait: bool) -> BeatResult:
-    """One beat in each of B columns (item-major, :func:`simulate_beats`): ``layouts``
-    (B, N, 2), ``pt`` with the batch axis trailing (or none), ``t0`` (B,) and ``robot_xy``
-    (2, B) or (2,) where each column's beat starts. Returns a :class:`BeatResult` with a
-    leading axis B."""
-    dtype = t0.dtype
-    b, n, _ = layouts.shape
     n_pad = -(-n // _LANES) * _LANES
     rows = ((0, n_pad - n), (0, 0))
     x0 = jnp.pad(layouts[:, :, 0].T, rows, constant_values=_FAR_MM)
     y0 = jnp.pad(layouts[:, :, 1].T, rows)
     priority = jnp.broadcast_to(jnp.arange(n), (b, n)) if priority is None else jnp.asarray(priority)
     priority = jnp.pad(priority.T, rows, constant_values=n_pad)
-    carry = initial_carry(n, n_pad, 0.0, robot_xy, (b,))._replace(t=t0)
-    slots = jnp.asarray(pt.slots_mm, dtype)  # (M, 2[, B])
-    # the robot only ever stands at the start or at a slot (a beat's start is where the
-    # previous one ended, at its last slot)
     start = jnp.asarray(pt.start_xy_mm, dtype)
+    carry = initial_carry(n, n_pad, 0.0, start, (b,))
+    slots = jnp.asarray(pt.slots_mm, dtype)  # (M, 2[, B])
+    # the robot only ever leaves from the start or from a slot
     sources = jnp.concatenate([_trail(start, 1, 1)[None], _trail(slots, 2, 1)])  # (M + 1, 2, 1 or B)
     real_y = layouts[:, :, 1].T
     sure_x = sure_reach_x(sources, jnp.min(real_y, axis=0), jnp.max(real_y, axis=0), pt)
     tables = BeatTables(entry_t=entry_time(x0, pt), cross_t=cross_time(x0, pt), deadline=None, sure_x=sure_x)
     step = functools.partial(beat_step, x0=x0, y0=y0, priority=priority, params=pt, policy=policy,
-                             tables=tables, wait=wait)
+                             tables=tables, wait=False)
     carry, ev = jax.lax.scan(step, carry, (slots, None))
     front = lambda a: jnp.moveaxis(a, -1, 0)  # batch axis first again
     lost_t = jnp.where(~carry.done, carry.t, carry.lost_t)[:n]
     strokes = jnp.nansum(ev.pick_path, axis=0) + jnp.nansum(ev.place_path, axis=0)
     return BeatResult(
-        beat_time_s=carry.t - t0,
-        t_begin_s=t0,
+        beat_time_s=carry.t,
+        t_begin_s=jnp.zeros_like(carry.t),
         t_end_s=carry.t,
         strokes_mm=strokes,
         misses=n - carry.filled,
