@@ -109,6 +109,9 @@ def test_bench__options_checked_before_work_and_gpu_defaults():
 def test_interleaved_best__times_each_function_round_robin():
     calls = []
     fns = {"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}
-    best = bench.interleaved_best(fns, 3)
+    best, _ = bench.interleaved_best(fns, 3)
     assert calls == ["a", "b"] + ["a", "b"] * 3  # one untimed call each, then the rounds
     assert set(best) == {"a", "b"} and all(0 <= v < 1 for v in best.values())
+    calls.clear()
+    bench.interleaved_best(fns, 2, warm=("a",))  # "a" was already called: no untimed call
+    assert calls == ["b"] + ["a", "b"] * 2

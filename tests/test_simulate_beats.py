@@ -124,3 +124,15 @@ def test_single_beats__a_plugin_that_reduces_along_its_last_axis_runs_one_beat_p
     want = single_beats(layouts, params, "fs")  # the most downstream first is FS
     np.testing.assert_array_equal(got.item, want.item)
     np.testing.assert_allclose(got.beat_time_s, want.beat_time_s, rtol=1e-6)
+
+
+def test_an_item_major_plugin__runs_as_the_columns_and_equals_the_vmapped_engine():
+    name = "upstream_first_beats_test"
+    if name not in POLICIES:
+        register_policy(name, lambda view, params: -view.x_mm, item_major=True)  # elementwise: opts in
+    assert POLICIES[name].item_major
+    layouts = np.asarray(random_beats(jax.random.PRNGKey(7), SCENE, B, dtype=jnp.float32))
+    params = _per_beat_params(np.repeat([7.0, 40.0], B // 2), ["top_to_bottom"] * B)
+    want = _vmapped(name)(layouts, params, _identity(B))
+    assert int(np.sum(want.misses)) > 0  # upstream first at 40 mm/s loses items
+    _assert_same(_columns(name)(layouts, params, _identity(B)), want)

@@ -160,7 +160,9 @@ class BeatTables(NamedTuple):
     """What a beat's steps look up instead of recomputing (N items, M slots).
 
     Fields:
-        entry_t: (N,) when each item crosses x_max (0 if inside at t = 0), s.
+        entry_t: (N,) when each item crosses x_max (0 if inside at t = 0), s; None for
+            single beats known to start with every item inside (:func:`simulate_beats`:
+            the step then skips the entry test; not with ``wait``).
         cross_t: (N,) when each item crosses x_min (inf on a static belt), s.
         deadline: (M + 1, N) :func:`deltasort_jax.model.motion.meet_deadline` of each item
             from where the beat starts (row 0) and from each slot (row ``i + 1``):
@@ -333,7 +335,9 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
     col = functools.partial(_trail, lead=1, nb=nb)
     pol = get_policy(policy)
     inf = jnp.array(jnp.inf, dtype=x0.dtype)
-    entry_t, cross_t = col(tables.entry_t), col(tables.cross_t)
+    # entry_t None (simulate_beats' single beats): every item is inside from the start
+    entry_t = None if tables.entry_t is None else col(tables.entry_t)
+    cross_t = col(tables.cross_t)
     if tables.deadline is None:  # one plan (or a batch of beats): test where the items are at t
         def reach(t):
             x_now = x0 - params.belt_speed_mm_s * t
@@ -347,8 +351,7 @@ def beat_step(carry: StepCarry, slot, *, x0, y0, priority, params: Params, polic
             return t < deadline
 
     # 1. candidates now; pending items that cannot be met any more are lost
-    # a beat that never waits has every item inside from its start (see ``wait``)
-    cand, lost_now = _candidates(carry.t, carry.done, reach, entry_t if wait or sense is not None else None)
+    cand, lost_now = _candidates(carry.t, carry.done, reach, entry_t)
     lost_t = jnp.where(lost_now, jnp.minimum(cross_t, carry.t), carry.lost_t)
     carry = carry._replace(done=carry.done | lost_now, lost_t=lost_t)
 
@@ -595,9 +598,14 @@ def simulate_beats(layouts, params: Params, policy: str = "greedy", priority=Non
     min over the item rows across contiguous beats (where a ``vmap`` reduces each beat's
     short row on its own), and the reachability test of a step is exact on the first
     lanes only while every other pending item lies beyond :func:`sure_reach_x` (always
-    the case for beats sorted by x; the full test otherwise). Same choices as the
-    vmapped :func:`simulate_beat` (tested); XLA may round the times differently in the
-    last float32 bit.
+    the case for beats sorted by x; the full test otherwise). The same semantics as the
+    vmapped :func:`simulate_beat` (tested equal on random beats); the two are compiled
+    differently, so in float32 a choice within one rounding of a tie or of an item's
+    last reachable instant can go the other way (measured: about 1 beat in 4,096 at
+    25-45 mm/s; none in the paper's Tables at 7 mm/s), and times may differ in the last bit.
+    Every item must lie inside the workspace at the start, x in (x_min, x_max] (as
+    :func:`deltasort_jax.engine.simulate.check_layout` checks for single mode): there is
+    no entry test.
 
     Args:
         layouts: (B, N, 2) beats, x ascending per beat, at t = 0.
@@ -625,7 +633,9 @@ def simulate_beats(layouts, params: Params, policy: str = "greedy", priority=Non
     sources = jnp.concatenate([_trail(start, 1, 1)[None], _trail(slots, 2, 1)])  # (M + 1, 2, 1 or B)
     real_y = layouts[:, :, 1].T
     sure_x = sure_reach_x(sources, jnp.min(real_y, axis=0), jnp.max(real_y, axis=0), pt)
-    tables = BeatTables(entry_t=entry_time(x0, pt), cross_t=cross_time(x0, pt), deadline=None, sure_x=sure_x)
+    # single beats: every item inside from the start (x in (x_min, x_max], the callers' layouts are
+    # checked), so no entry test
+    tables = BeatTables(entry_t=None, cross_t=cross_time(x0, pt), deadline=None, sure_x=sure_x)
     step = functools.partial(beat_step, x0=x0, y0=y0, priority=priority, params=pt, policy=policy,
                              tables=tables, wait=False)
     carry, ev = jax.lax.scan(step, carry, (slots, None))

@@ -79,6 +79,19 @@ def compiler_options(fast_compile: bool) -> dict | None:
     return _FAST_CPU_OPTIONS if fast_compile and jax.default_backend() == "cpu" else None
 
 
+def _shard_map(f: Callable, mesh: Mesh, in_specs, out_specs) -> Callable:
+    """``jax.shard_map`` without its replication checks (JAX >= 0.6), or the experimental
+    one of older JAX (``check_rep``), as ``pyproject.toml`` admits JAX 0.4.30 on."""
+    if hasattr(jax, "shard_map"):
+        try:
+            return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+        except TypeError:  # a JAX whose shard_map still calls the check check_rep
+            pass
+    from jax.experimental.shard_map import shard_map  # older JAX
+
+    return shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_rep=False)
+
+
 def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize) -> tuple[Callable, Mesh]:
     key = (fn, n_devices, fast_compile, vectorize)
     if key not in _COMPILED:
@@ -89,8 +102,8 @@ def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize) -> tu
         def run(batched, shared):
             if vectorize == "batched":
                 # fn takes a whole slice: each device runs it on its own (no collectives)
-                local = jax.shard_map(lambda b, s: fn(*b, *s), mesh=mesh, in_specs=(PartitionSpec("batch"),
-                                      PartitionSpec()), out_specs=PartitionSpec("batch"), check_vma=False)
+                local = _shard_map(lambda b, s: fn(*b, *s), mesh, (PartitionSpec("batch"), PartitionSpec()),
+                                   PartitionSpec("batch"))
                 return local(batched, shared)
             if vectorize:
                 return jax.vmap(lambda *ex: fn(*ex, *shared))(*batched)

@@ -188,21 +188,21 @@ def _time_it(fn, repeats):
     return best
 
 
-def interleaved_best(fns: dict, repeats: int) -> dict:
+def interleaved_best(fns: dict, repeats: int, warm=()) -> tuple[dict, dict]:
     """The best wall time (s) of each of ``fns`` (name -> callable returning host arrays or
-    ready device arrays), timed round-robin ``repeats`` times after one untimed call each:
-    the engine and its baseline see the same machine within every round, so a ratio is
-    not skewed by a load that comes and goes between them (the shared CPUs of a cloud
-    machine vary by up to 2x from minute to minute)."""
-    for fn in fns.values():
-        jax.block_until_ready(fn())
+    device arrays), timed round-robin ``repeats`` times after one untimed call each (not
+    for the names in ``warm``, already called): the engine and its baseline see the same
+    machine within every round, so a ratio is not skewed by a load that comes and goes
+    between them (the shared CPUs of a cloud machine vary by up to 2x from minute to
+    minute). Returns ``(best, last output of each)``."""
+    out = {name: jax.block_until_ready(fn()) for name, fn in fns.items() if name not in warm}
     best = {name: float("inf") for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
             t0 = time.perf_counter()
-            jax.block_until_ready(fn())
+            out[name] = jax.block_until_ready(fn())
             best[name] = min(best[name], time.perf_counter() - t0)
-    return best
+    return best, out
 
 
 def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0, repeats=3,
@@ -236,9 +236,10 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     # NumPy batch-vectorized implementation of the same policy, same layouts and dtype
     nb = batch if numpy_batch is None else min(batch, numpy_batch)
     np_params = make_params(scene, order, speed, dtype=np.float32)
-    ref = simulate_single_beats_numpy(layouts[:nb], np_params, policy)
-    best = interleaved_best({**engine, "numpy": lambda: simulate_single_beats_numpy(layouts[:nb], np_params,
-                                                                                     policy)}, repeats)
+    best, outs = interleaved_best({**engine, "numpy": lambda: simulate_single_beats_numpy(layouts[:nb], np_params,
+                                                                                           policy)}, repeats,
+                                  warm=tuple(engine))
+    ref = outs["numpy"]
     for label in engine:
         suffix = "" if label == "all" else "_1device"
         out[f"compile_s{suffix}"] = round(max(compile_s[label] - best[label], 0.0), 4)
@@ -312,10 +313,11 @@ def bench_continuous(scene, policy, runs, beats=CONTINUOUS_BEATS, order="bottom_
         total, misses = run()
         compile_s[label] = time.perf_counter() - t0
     nb = runs if numpy_batch is None else min(runs, numpy_batch)
-    ref = simulate_continuous_runs_numpy(layouts[:nb], params, policy)
-    # the baseline is slow: time it once per round, the engine as often (round-robin)
-    best = interleaved_best({**engine, "numpy": lambda: simulate_continuous_runs_numpy(layouts[:nb], params,
-                                                                                       policy)}, repeats)
+    # the engine was called (compiled) above; the baseline's first call is its warm-up
+    best, outs = interleaved_best({**engine, "numpy": lambda: simulate_continuous_runs_numpy(layouts[:nb], params,
+                                                                                             policy)}, repeats,
+                                  warm=tuple(engine))
+    ref = outs["numpy"]
     for label in engine:
         suffix = "" if label == "all" else "_1device"
         wall = best[label]
