@@ -267,7 +267,7 @@ def first_argmin(values):
 
 def _col(a, nb: int):
     """``a`` with ``nb`` trailing unit axes (broadcasts against trailing plan axes)."""
-    return a.reshape(a.shape + (1,) * nb)
+    return _trail(a, a.ndim, nb)
 
 
 def _trail(a, lead: int, nb: int):

@@ -205,6 +205,23 @@ def interleaved_best(fns: dict, repeats: int, warm=()) -> tuple[dict, dict]:
     return best, out
 
 
+def engine_against_baseline(run_on, n_all: int, baseline, repeats: int):
+    """Time the engine on 1 and on ``n_all`` devices (``run_on(devices)``) against its
+    ``baseline()`` round-robin (:func:`interleaved_best`). Returns ``(engine output,
+    compile_s, best, baseline output)``: ``compile_s`` and ``best`` (s) keyed
+    ``"1device"`` / ``"all"`` (``best`` also ``"numpy"``); compile_s is each first call's
+    time less its best run."""
+    engine = {label: (lambda nd=ndev: run_on(nd)) for label, ndev in (("1device", 1), ("all", n_all))}
+    first = {}
+    for label, run in engine.items():
+        t0 = time.perf_counter()
+        res = run()
+        first[label] = time.perf_counter() - t0
+    best, outs = interleaved_best({**engine, "numpy": baseline}, repeats, warm=tuple(engine))
+    compile_s = {label: round(max(first[label] - best[label], 0.0), 4) for label in engine}
+    return res, compile_s, best, outs["numpy"]
+
+
 def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0, repeats=3,
                  chunk_size=8192, numpy_batch=None):
     """Benchmark one policy on ``batch`` random single beats (float32).
@@ -225,24 +242,14 @@ def bench_policy(scene, policy, batch, order="bottom_to_top", speed=7.0, seed=0,
     n_all = len(get_devices())
     out = {"policy": policy, "mode": "single", "order": order, "belt_speed_mm_s": speed, "batch": batch,
            "devices": n_all, **device_info(), "dtype": "float32", "baseline": "numpy_batch"}
-    engine = {label: (lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=nd,
-                                                  vectorize="batched"))
-              for label, ndev in (("1device", 1), ("all", n_all))}
-    compile_s = {}
-    for label, run in engine.items():
-        t0 = time.perf_counter()
-        res = run()
-        compile_s[label] = time.perf_counter() - t0
     # NumPy batch-vectorized implementation of the same policy, same layouts and dtype
     nb = batch if numpy_batch is None else min(batch, numpy_batch)
     np_params = make_params(scene, order, speed, dtype=np.float32)
-    best, outs = interleaved_best({**engine, "numpy": lambda: simulate_single_beats_numpy(layouts[:nb], np_params,
-                                                                                           policy)}, repeats,
-                                  warm=tuple(engine))
-    ref = outs["numpy"]
-    for label in engine:
-        suffix = "" if label == "all" else "_1device"
-        out[f"compile_s{suffix}"] = round(max(compile_s[label] - best[label], 0.0), 4)
+    res, compile_s, best, ref = engine_against_baseline(
+        lambda nd: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=nd, vectorize="batched"),
+        n_all, lambda: simulate_single_beats_numpy(layouts[:nb], np_params, policy), repeats)
+    for label, suffix in (("1device", "_1device"), ("all", "")):
+        out[f"compile_s{suffix}"] = compile_s[label]
         out[f"beats_per_s{suffix}"] = batch / best[label]
         out[f"seconds_per_beat{suffix}"] = best[label] / batch
     out["mean_beat_time_s"] = float(np.mean(res))
@@ -305,23 +312,13 @@ def bench_continuous(scene, policy, runs, beats=CONTINUOUS_BEATS, order="bottom_
     n_all = len(get_devices())
     out = {"policy": policy, "mode": "continuous", "order": order, "belt_speed_mm_s": speed, "batch": runs,
            "beats": beats, "devices": n_all, **device_info(), "dtype": "float32", "baseline": "numpy_continuous"}
-    engine = {label: (lambda nd=ndev: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=nd))
-              for label, ndev in (("1device", 1), ("all", n_all))}
-    compile_s = {}
-    for label, run in engine.items():
-        t0 = time.perf_counter()
-        total, misses = run()
-        compile_s[label] = time.perf_counter() - t0
     nb = runs if numpy_batch is None else min(runs, numpy_batch)
-    # the engine was called (compiled) above; the baseline's first call is its warm-up
-    best, outs = interleaved_best({**engine, "numpy": lambda: simulate_continuous_runs_numpy(layouts[:nb], params,
-                                                                                             policy)}, repeats,
-                                  warm=tuple(engine))
-    ref = outs["numpy"]
-    for label in engine:
-        suffix = "" if label == "all" else "_1device"
+    (total, misses), compile_s, best, ref = engine_against_baseline(
+        lambda nd: batch_apply(fn, (layouts,), (params,), chunk_size=chunk_size, devices=nd), n_all,
+        lambda: simulate_continuous_runs_numpy(layouts[:nb], params, policy), repeats)
+    for label, suffix in (("1device", "_1device"), ("all", "")):
         wall = best[label]
-        out[f"compile_s{suffix}"] = round(max(compile_s[label] - wall, 0.0), 4)
+        out[f"compile_s{suffix}"] = compile_s[label]
         out[f"runs_per_s{suffix}"] = runs / wall
         out[f"beats_per_s{suffix}"] = runs * beats / wall
         out[f"seconds_per_beat{suffix}"] = wall / (runs * beats)
