@@ -229,8 +229,6 @@ def test_line_vision_one_robot_is_simulate_vision_and_two_robots_account_for_eve
     final = df[df.status.isin(["picked", "missed"])]
     assert final.item.is_unique and len(final) == out["items"] == 120
     assert set(df.robot) == {0, 1} and out["vision"] is True
-    assert main(["line", "--robots", "2", "--vision", "--scope", "window", "--beats", "2"]) == 2
-    assert "--vision runs a line in the beat scope" in capsys.readouterr().err
 
 
 def test_line_runs_a_given_layout_file(tmp_path, capsys):

@@ -74,9 +74,6 @@ def cmd_line(args) -> int:
         raise ValueError("--stream draws random layouts; it cannot be combined with --layout")
     cfg = line_config_from_args(args, scene, spec.kind)
     if args.vision:
-        if cfg.scope != "beat":
-            raise ValueError("--vision runs a line in the beat scope (--scope beat); the window scope takes the "
-                             "true positions only")
         if args.matching_speed:
             raise ValueError("--matching-speed takes the true positions; run it without --vision")
         warn_lines(check_vision(scene, spec, speed))

@@ -39,7 +39,19 @@ from ..model.motion import cross_time, entry_time, move_duration, reachable
 from ..model.scene import Params, Scene, make_params
 from .frontend import vision_run
 from .policies import StepView, get_policy
-from .simulate import BeatResult, Sensing, StepCarry, _moves, first_argmin, simulate_beat
+from .simulate import (
+    EMPTY,
+    PHANTOM,
+    PICK_FAILED,
+    PICKED,
+    BeatResult,
+    Sensing,
+    SlotEvents,
+    StepCarry,
+    _moves,
+    first_argmin,
+    simulate_beat,
+)
 
 SCOPES = ("beat", "window")
 SHARING_RULES = ("free", "every_nth", "quota", "lanes", "let_pass", "even_flow")
@@ -219,25 +231,73 @@ def simulate_line_beats_sensed(tracks_xy, sense: Sensing, n_true: int, params: P
     return LineBeats(result=res, robot=robot, t_free=t)
 
 
-def vision_line_run(key, layout_xy, params: Params, lp: LineParams, vp, sizes, spec: LineSpec):
-    """A sensed run of a line in the beat scope (``docs/line.md``): the front end of
-    :func:`deltasort_jax.engine.frontend.vision_run` (camera, filter, tracks to boxes N at a
-    time), the boxes filled by :func:`simulate_line_beats_sensed`; an item without a track is
-    lost when it leaves the last robot's window. Returns ``(VisionResult, robot of each box)``."""
-    if spec.scope != "beat":
-        raise ValueError("--vision runs a line in the beat scope (--scope beat); the window scope takes the true "
-                         "positions only")
+class _TrackSteps(NamedTuple):
+    """A window-scope sensed run as the front end's outcome reads a run of boxes
+    (:func:`deltasort_jax.engine.frontend.vision_run`): the tracks cut into rows of its box
+    width, ``events.item`` the row position of each attempted track (-1 else),
+    ``events.status`` the attempt's outcome, ``lost_t`` when an unattempted track was given up."""
+
+    events: Any
+    lost_t: Any
+
+
+def track_owners(y_mm, sharing: str, robots: int, quota=None, lanes_y_mm=None):
+    """:func:`item_owners` of the front end's x-sorted tracks, traced (their number is static):
+    ``every_nth`` and ``quota`` by position in the sorted stream, ``lanes`` by the track's
+    estimated y; -1 (any robot) for the other rules. (T,) int32."""
+    t = y_mm.shape[0]
+    if sharing == "lanes":
+        bounds = jnp.asarray(np.asarray(lanes_y_mm if lanes_y_mm is not None else [], np.float64)[: robots - 1],
+                             y_mm.dtype)
+        return jnp.searchsorted(bounds, y_mm, side="right").astype(jnp.int32)
+    return jnp.asarray(item_owners(np.zeros(t), sharing, robots, quota, lanes_y_mm))
+
+
+def vision_line_run(key, layout_xy, params: Params, lp: LineParams, vp, sizes, spec: LineSpec, owner_of=None):
+    """A sensed run of a line (``docs/line.md``): the front end of
+    :func:`deltasort_jax.engine.frontend.vision_run` (camera, filter, tracks sorted by their
+    estimated x), then
+
+    * beat scope: the tracks in boxes of N, each filled by the robot free first
+      (:func:`simulate_line_beats_sensed`);
+    * window scope: the tracks as the stream of :func:`simulate_line_window` (with
+      :class:`LineSensing`), any robot taking any track of its window that the rule gives it;
+      ``owner_of(y (T,)) -> (T,)`` the rule's owner of each track (:func:`track_owners`; None:
+      any robot).
+
+    An item without a track is lost when it leaves the last robot's window. Returns
+    ``(VisionResult, robot of each box)`` in the beat scope; in the window scope
+    ``VisionResult.result`` is the :class:`LineRun` over the tracks (``status`` per track)
+    and the second value is None."""
     robots = {}
 
-    def runner(xy, sensing, n_true):
+    def beat_runner(xy, sensing, n_true):
         out = simulate_line_beats_sensed(xy, sensing, n_true, params, lp, spec)
         robots["box"] = out.robot
         return out.result
 
+    def window_runner(xy, sensing, n_true):
+        b, p = xy.shape[:2]
+        flat = lambda a: a.reshape((b * p,) + a.shape[2:])  # noqa: E731  (x-sorted, padding last)
+        valid = flat(sensing.valid)
+        # padding rows infinitely far upstream, as the engine's own padding (never enter)
+        items = jnp.where(valid[:, None], flat(xy), jnp.stack([jnp.inf, 0.0]).astype(xy.dtype))
+        owner = None if owner_of is None else owner_of(items[:, 1])
+        sense = LineSensing(flat(sensing.avail_t), flat(sensing.item_of), flat(sensing.grip_ok) & valid,
+                            jnp.zeros((n_true,), bool))
+        run = simulate_line_window(items, params, lp._replace(owner=owner), spec, sense=sense)
+        robots["run"] = run
+        step = jnp.where(run.status > EMPTY, jnp.arange(b * p, dtype=jnp.int32) % p, -1).reshape(b, p)
+        return _TrackSteps(events=SlotEvents(step, *([None] * 7), status=run.status.reshape(b, p)),
+                           lost_t=run.lost_t.reshape(b, p))
+
     base = jnp.asarray(lp.base_x_mm, params.belt_speed_mm_s.dtype)
+    runner = beat_runner if spec.scope == "beat" else window_runner
     res = vision_run(key, layout_xy, params, vp, sizes, spec.policies[0], "continuous", runner=runner,
                      loss_shift_mm=base[-1])
-    return res, robots["box"]
+    if spec.scope == "beat":
+        return res, robots["box"]
+    return res._replace(result=robots["run"]), None
 
 
 # ---------------------------------------------------------------------------------
@@ -260,6 +320,10 @@ class LineRun(NamedTuple):
         overflow: () bool, a window held more than ``window_items`` items (the run is
             not exact; raise W).
         capped: () bool, the run reached its bound on decisions before every robot finished.
+        status: (T,) int32 per track of a sensed run (:class:`LineSensing`): what the attempt
+            at it did (:data:`deltasort_jax.engine.simulate.PICKED`, ``PICK_FAILED``,
+            ``PHANTOM``; ``EMPTY``: never attempted); None without sensing. Only a
+            ``PICKED`` track has a ``box``, ``slot`` and place fields.
     """
 
     robot: Any
@@ -279,6 +343,26 @@ class LineRun(NamedTuple):
     steps: Any
     overflow: Any
     capped: Any = None
+    status: Any = None
+
+
+class LineSensing(NamedTuple):
+    """The front end's tracks as the window scope's items (``docs/line.md``): the stream
+    ``items_xy`` of :func:`simulate_line_window` is then the tracks' estimated positions
+    (x-sorted), and
+
+    Fields:
+        avail_t: (T,) when each track reaches the controller, s (a track is a candidate, and
+            a waiting robot wakes for it, no earlier; inf: padding).
+        item_of: (T,) int32 the true item a track names (its detections' majority).
+        grip_ok: (T,) bool, the true item lies within ``grip_tol_mm`` of the track.
+        taken: (n_true,) bool true items already placed at the start (all False).
+    """
+
+    avail_t: Any
+    item_of: Any
+    grip_ok: Any
+    taken: Any
 
 
 class _WCarry(NamedTuple):
@@ -294,6 +378,7 @@ class _WCarry(NamedTuple):
     rec_f: Any      # (T + pad, 9) per item: t_start, t_pick, t_place, pick x y, place x y, paths
     steps: Any
     overflow: Any
+    taken: Any = None  # sensed runs: (n_true,) bool true items placed
 
 
 def quota_owners(n: int, quota) -> np.ndarray:
@@ -349,7 +434,7 @@ def _gaps(x, inside, lo, hi):
 
 
 def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpec,
-                         max_steps: int | None = None) -> LineRun:
+                         max_steps: int | None = None, sense: LineSensing | None = None) -> LineRun:
     """The line in window scope (``docs/line.md#the-window-scope-decision-by-decision``).
 
     Each decision looks at a buffer of W = ``spec.window_items`` items starting at the
@@ -367,6 +452,14 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         lp: :class:`LineParams`.
         spec: :class:`LineSpec` (``scope`` window).
         max_steps: bound on decisions (default (2 K + 2) T + 4 K + 16; reaching it sets ``capped``).
+        sense: a sensed run (``--vision``): ``items_xy`` are the location filter's tracks and
+            :class:`LineSensing` says when each reaches the controller and which true item it
+            names. A robot plans and intercepts with the track's position; the pick grips the
+            true item only if it lies within the gripper's tolerance (``grip_ok``) and is still
+            on the belt, else the attempt costs the move to the pick point and the pick dwell,
+            fills no slot and is recorded ``PICK_FAILED`` or ``PHANTOM`` (the rule of the
+            one-robot engine, :func:`deltasort_jax.engine.simulate.beat_step`). A track is
+            attempted at most once; a true item is placed at most once.
     Returns:
         :class:`LineRun`.
     """
@@ -387,6 +480,10 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
     base = jnp.asarray(lp.base_x_mm, dtype)
     owner = (jnp.full((n,), -1, jnp.int32) if lp.owner is None else jnp.asarray(lp.owner, jnp.int32))
     owner_p = jnp.concatenate([owner, jnp.full((pad,), -1, jnp.int32)])
+    if sense is not None:
+        avail_p = jnp.concatenate([jnp.asarray(sense.avail_t, dtype), jnp.full((pad,), inf)])
+        item_of_p = jnp.concatenate([jnp.asarray(sense.item_of, jnp.int32), jnp.zeros((pad,), jnp.int32)])
+        grip_p = jnp.concatenate([jnp.asarray(sense.grip_ok, bool), jnp.zeros((pad,), bool)])
     m_slots = lp.slots_mm.shape[1]
     distinct = tuple(dict.fromkeys(spec.policies))
     pol_of = jnp.asarray([distinct.index(p) for p in spec.policies], jnp.int32)
@@ -420,6 +517,8 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         y = jax.lax.dynamic_slice_in_dim(y0, start, w)
         untaken = untaken_from(c.taker, start, w) & valid
         entry = entry_time(xl, params)
+        if sense is not None:  # a track is seen once the controller has it
+            entry = jnp.maximum(entry, jax.lax.dynamic_slice_in_dim(avail_p, start, w))
         entered = t >= entry
         pr = c.p[:, r]
         x_now = xl - v * t
@@ -483,22 +582,38 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         if spec.sharing == "let_pass" and k > 1:
             t_next = jnp.minimum(t_next, t_flip)
         full = c.fill[r] + 1 >= m_slots
-        t_new = jnp.where(has, t_done + jnp.where(full, lp.box_change_s, 0.0), t_next)
         at = jnp.where(has, item, n + pad)  # out of range: dropped
-        row_i = jnp.stack([c.box[r], c.fill[r]]).astype(jnp.int32)
-        row_f = jnp.stack([t, t_pick, t_place, pick_xy[0] + b, pick_xy[1], slot[0] + b, slot[1], s1, s2])
+        taken = c.taken
+        if sense is None:
+            placed, t_att = has, t_done
+            row_i = jnp.stack([c.box[r], c.fill[r]]).astype(jnp.int32)
+        else:  # the attempt grips the true item only if in tolerance and still on the belt
+            it = item_of_p[item]
+            gone = c.taken[it]
+            placed = has & grip_p[item] & ~gone
+            t_att = jnp.where(placed, t_done, t_pick + params.pick_dwell_s)
+            status = jnp.where(placed, PICKED, jnp.where(gone, PHANTOM, PICK_FAILED))
+            row_i = jnp.stack([jnp.where(placed, c.box[r], -1), jnp.where(placed, c.fill[r], -1),
+                               status]).astype(jnp.int32)
+            taken = c.taken.at[jnp.where(has, it, c.taken.shape[0])].set(gone | placed, mode="drop")
+        t_new = jnp.where(has, t_att + jnp.where(placed & full, lp.box_change_s, 0.0), t_next)
+        nan_p = jnp.where(placed, 0.0, jnp.nan).astype(dtype)  # place fields of a failed attempt: NaN
+        row_f = jnp.stack([t, t_pick, t_place + nan_p, pick_xy[0] + b, pick_xy[1], slot[0] + b + nan_p,
+                           slot[1] + nan_p, s1, s2 + nan_p]) if sense is not None else jnp.stack(
+            [t, t_pick, t_place, pick_xy[0] + b, pick_xy[1], slot[0] + b, slot[1], s1, s2])
         return _WCarry(
             t=c.t.at[r].set(t_new),
-            p=c.p.at[:, r].set(jnp.where(has, slot, pr)),
-            box=c.box.at[r].add(jnp.where(has & full, 1, 0)),
-            fill=c.fill.at[r].set(jnp.where(has, jnp.where(full, 0, c.fill[r] + 1), c.fill[r])),
-            busy=c.busy.at[r].add(jnp.where(has, t_done - t, 0.0)),
-            t_end=c.t_end.at[r].set(jnp.where(has, t_done, c.t_end[r])),
+            p=c.p.at[:, r].set(jnp.where(placed, slot, jnp.where(has, pick_xy, pr))),
+            box=c.box.at[r].add(jnp.where(placed & full, 1, 0)),
+            fill=c.fill.at[r].set(jnp.where(placed, jnp.where(full, 0, c.fill[r] + 1), c.fill[r])),
+            busy=c.busy.at[r].add(jnp.where(has, t_att - t, 0.0)),
+            t_end=c.t_end.at[r].set(jnp.where(has, t_att, c.t_end[r])),
             taker=c.taker.at[at].set(r.astype(jnp.int32), mode="drop"),
             rec_i=c.rec_i.at[at].set(row_i, mode="drop"),
             rec_f=c.rec_f.at[at].set(row_f.astype(dtype), mode="drop"),
             steps=c.steps + 1,
             overflow=overflow,
+            taken=taken,
         )
 
     def cond(c: _WCarry):
@@ -509,9 +624,11 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         p=jnp.broadcast_to(jnp.asarray(params.start_xy_mm, dtype)[:, None], (2, k)),
         box=jnp.zeros((k,), jnp.int32), fill=jnp.zeros((k,), jnp.int32), busy=jnp.zeros((k,), dtype),
         t_end=jnp.zeros((k,), dtype),
-        taker=jnp.full((n + pad,), -1, jnp.int32), rec_i=jnp.full((n + pad, 2), -1, jnp.int32),
+        taker=jnp.full((n + pad,), -1, jnp.int32),
+        rec_i=jnp.full((n + pad, 2 if sense is None else 3), -1, jnp.int32),
         rec_f=jnp.full((n + pad, 9), nan),
         steps=jnp.zeros((), jnp.int32), overflow=jnp.zeros((), bool),
+        taken=None if sense is None else jnp.asarray(sense.taken, bool),
     )
     c = jax.lax.while_loop(cond, body, c0)
     last = _last_robot(owner, spec)
@@ -523,6 +640,7 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
         pick_xy=rf[:, 3:5], place_xy=rf[:, 5:7], pick_path=rf[:, 7], place_path=rf[:, 8],
         lost_t=jnp.where(lost, cross, inf), t_free=c.t_end, busy_s=c.busy, owner=owner, steps=c.steps,
         overflow=c.overflow, capped=jnp.isfinite(jnp.min(c.t)),
+        status=None if sense is None else jnp.where(lost, EMPTY, ri[:, 2]),
     )
 
 

@@ -22,7 +22,8 @@ import numpy as np
 import pandas as pd
 import tomllib
 
-from ..engine.events import EVENT_COLUMNS, events_frame, sensed_events_frame
+from ..engine.events import _STEP_STATUS, EVENT_COLUMNS, events_frame, sensed_events_frame
+from ..engine.frontend import CAUSES
 from ..engine.line import (
     MAX_ROBOTS,
     SCOPES,
@@ -34,6 +35,7 @@ from ..engine.line import (
     item_owners,
     simulate_line_beats,
     simulate_line_window,
+    track_owners,
     vision_line_run,
     window_items_needed,
 )
@@ -377,8 +379,24 @@ def _one_window(spec: LineSpec):
 
 
 @functools.cache
-def _one_sensed(spec: LineSpec, sizes):
-    return jax.jit(lambda key, layout, params, lp, vp: vision_line_run(key, layout, params, lp, vp, sizes, spec))
+def _one_sensed(spec: LineSpec, sizes, rule: tuple = ("free", 1, None, None)):
+    # rule: (sharing, robots, quota, lanes_y_mm), the window scope's owners of the tracks
+    owner_of = None if spec.scope == "beat" else functools.partial(lambda y, r: track_owners(y, *r), r=rule)
+    return jax.jit(lambda key, layout, params, lp, vp: vision_line_run(key, layout, params, lp, vp, sizes, spec,
+                                                                       owner_of))
+
+
+def sensed_line_spec(scene: Scene, cfg: LineConfig, layout) -> LineSpec:
+    """The static :class:`LineSpec` of a sensed run of one stream (``layout`` (nb, N, 2)): in
+    the window scope the buffer is sized from the true items with a quarter more room (the
+    tracks of a window: its items, plus duplicates); an overflow is still flagged, never
+    silent."""
+    if cfg.scope == "beat":
+        return line_spec(scene, cfg)
+    items, _ = sorted_stream(np.asarray(layout)[None])
+    spec = line_spec(scene, cfg, items)
+    return dataclasses.replace(spec, window_items=buffer_ladder(spec.window_items + max(8, spec.window_items // 4)),
+                               ahead_items=buffer_ladder(spec.ahead_items + max(8, spec.ahead_items // 4)))
 
 
 def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam: float | None = None,
@@ -389,7 +407,16 @@ def run_line_events(scene: Scene, cfg: LineConfig, layout, speed: float, *, lam:
     layout = np.asarray(layout, dtype)
     params = make_params(scene, cfg.orders[0], speed, lam, dtype=dtype)
     names = {r: (cfg.policies[r], cfg.orders[r]) for r in range(cfg.robots)}
-    if vision:
+    if vision and cfg.scope == "window":
+        spec = sensed_line_spec(scene, cfg, layout)
+        n = layout.shape[0] * layout.shape[1]
+        rule = (cfg.sharing, cfg.robots, cfg.quota, cfg.lanes_y_mm)
+        vres, _ = _one_sensed(spec, vision_sizes(scene, n), rule)(
+            camera_keys([seed])[0], layout, params, line_params(scene, cfg, None, dtype), vision_params(scene, dtype))
+        vres = jax.tree_util.tree_map(np.asarray, vres)
+        _check_run(vres.result.overflow, vres.result.capped)
+        df = window_sensed_events_frame(vres, cfg.robots, spec.last_taker())
+    elif vision:
         spec = line_spec(scene, cfg)
         n = layout.shape[0] * layout.shape[1]
         sizes = vision_sizes(scene, n)
@@ -461,6 +488,54 @@ def window_events_frame(res, perm, last_robot) -> pd.DataFrame:
     })
     frames = [f for f in (picked, missed) if len(f)]
     df = pd.concat(frames, ignore_index=True) if frames else picked
+    for col in ("beat", "slot"):
+        df[col] = df[col].astype("Int64")
+    return df.sort_values(["_key", "robot", "status"], kind="stable").drop(columns="_key")
+
+
+def window_sensed_events_frame(vres, robots: int, last_taker: bool) -> pd.DataFrame:
+    """Event rows of a sensed window-scope run (:func:`deltasort_jax.engine.line.vision_line_run`,
+    numpy arrays): one row per attempt at a track -- ``picked`` (with its robot's ``beat`` (box)
+    and ``slot``), ``pick_failed`` or ``phantom`` (no box, slot or place fields) -- and one
+    ``missed`` row per true item never placed, with its ``cause`` (the front end's,
+    :data:`deltasort_jax.engine.frontend.CAUSES`); ``item`` is the true item's index in the
+    layout. A missed row's ``robot`` is the last robot that could have taken it (its track's
+    owner under a rule that passes nothing on, else the last robot). Time order as
+    :func:`window_events_frame`."""
+    run = vres.result
+    status = np.asarray(run.status)
+    track_item = np.asarray(vres.track_item).reshape(-1)
+    att = status > 0
+    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    ok = status == 1
+    attempts = pd.DataFrame({
+        "beat": pd.array(np.where(ok, run.box, 0)[att], dtype="Int64"),
+        "slot": pd.array(np.where(ok, run.slot, 0)[att], dtype="Int64"),
+        "robot": np.asarray(run.robot)[att], "item": track_item[att].astype(np.int64),
+        "status": [_STEP_STATUS[int(c)] for c in status[att]],
+        "t_start_s": f64(run.t_start)[att], "t_pick_s": f64(run.t_pick)[att],
+        "pick_x_mm": f64(run.pick_xy)[att, 0], "pick_y_mm": f64(run.pick_xy)[att, 1],
+        "t_place_s": f64(run.t_place)[att], "place_x_mm": f64(run.place_xy)[att, 0],
+        "place_y_mm": f64(run.place_xy)[att, 1], "pick_path_mm": f64(run.pick_path)[att],
+        "place_path_mm": f64(run.place_path)[att], "_key": f64(run.t_start)[att],
+    })
+    attempts.loc[~ok[att], ["beat", "slot"]] = pd.NA
+    cause = np.asarray(vres.cause)
+    (item,) = np.nonzero(cause >= 0)
+    last = np.full(cause.shape[0], robots - 1)
+    if not last_taker:  # the owner of a track naming it (the last such track)
+        owner = np.asarray(run.owner)
+        named = track_item >= 0
+        last[track_item[named]] = owner[named]
+    missed = pd.DataFrame({
+        "beat": pd.array([pd.NA] * len(item), dtype="Int64"),
+        "slot": pd.array([pd.NA] * len(item), dtype="Int64"),
+        "robot": last[item], "item": item.astype(np.int64), "status": "missed",
+        "t_pick_s": f64(vres.lost_t)[item], "cause": [CAUSES[int(c)] for c in cause[item]],
+        "_key": f64(vres.lost_t)[item],
+    })
+    frames = [f for f in (attempts, missed) if len(f)]
+    df = pd.concat(frames, ignore_index=True) if frames else attempts
     for col in ("beat", "slot"):
         df[col] = df[col].astype("Int64")
     return df.sort_values(["_key", "robot", "status"], kind="stable").drop(columns="_key")
