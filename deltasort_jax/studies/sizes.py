@@ -47,7 +47,7 @@ SIZES: dict[str, dict[str, dict]] = {
         # the line of robots (issue 13): matching speed per rule and K, overload, winners
         "line": {"streams": 100, "beats": 8, "robots": (1, 2, 3, 4), "rules": LINE_RULES, "iters": 5,
                  "v1_bracket": (2.0, 14.0), "chunk": 50, "densities": (150.0, 450.0), "density_streams": 50,
-                 "density_beats": 6, "density_max_robots": 2},
+                 "density_beats": 6, "density_max_robots": 4},
         "vision": {"seeds": 8, "beats": 20, "speed": 7.0, "triggers": (20.0, 40.0, 80.0, 120.0, 170.0, 200.0),
                    "sigmas": (0.0, 0.5, 1.0, 2.0, 4.0), "tols": (0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 19.0),
                    "tol_sigmas": (0.5, 1.0, 2.0), "ms_seeds": 32, "ms_beats": 50, "ms_iters": 7,
