@@ -231,6 +231,19 @@ def test_intercept_time__solves_eq9_to_1e_9_s(speed):
     assert np.max(np.abs(again - tau)) < 1e-9
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_intercept_time__rolled_equals_unrolled_bit_for_bit(dtype):
+    """``rolled=True`` (a fori_loop, what the subset DP uses to keep its program small) gives
+    the unrolled steps' values exactly, at slow and fast belts."""
+    scene = Scene()
+    rng = np.random.default_rng(4)
+    p, a = (x.astype(dtype) for x in _random_points(rng, 2000))
+    for v in (7.0, 150.0, scene.max_belt_speed_mm_s / 2):
+        params = make_params(scene, belt_speed_mm_s=v, dtype=dtype)
+        f = [jax.jit(jax.vmap(lambda q, b, r=r: intercept_time(q, b, params, rolled=r))) for r in (False, True)]
+        np.testing.assert_array_equal(np.asarray(f[0](p, a)), np.asarray(f[1](p, a)))
+
+
 @pytest.mark.parametrize("speed", [0.0, 7.0, 12.0, 300.0, "max"])
 def test_reachable__agrees_with_solving_the_intercept_near_x_min(speed):
     scene = Scene()

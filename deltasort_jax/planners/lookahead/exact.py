@@ -116,7 +116,7 @@ def transition(t_prev, x0, y0, entry, from_xy, slot_xy, params, wait: bool):
     x_now = x0 - v * t
     ok = jnp.isfinite(t) & reachable(from_xy, x_now, y0, params)
     x_now = jnp.where(ok, x_now, 0.0)
-    tau = intercept_time(from_xy, (x_now, y0), params)
+    tau = intercept_time(from_xy, (x_now, y0), params, rolled=True)  # W copies of eq. 9: one in the program
     px = x_now - v * tau
     d2 = jnp.sqrt((slot_xy[0] - px) ** 2 + (slot_xy[1] - y0) ** 2)
     t_pick = t + tau
