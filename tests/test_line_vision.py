@@ -89,3 +89,19 @@ def test_cli_line_vision_in_the_window_scope(capsys):
     assert out["vision"] is True and out["scope"] == "window" and out["items"] == 3000
     assert out["picked"] + out["missed"] == 3000 and sum(out["picked_per_robot"]) == out["picked"]
     assert min(out["picked_per_robot"]) > 1000 and out["missed_by_cause"].get("merged", 0) > 0
+
+
+def test_an_item_lost_after_a_failed_grip_is_lost_at_its_owners_window():
+    """lanes: a track that placed nothing gives its item up where the truth run would, when
+    it leaves its owner's window (not the last robot's), up to the track's position error."""
+    scene = SCENE.replace(detect_sigma_mm=1.5, filter_tol_mm=6.0, grip_tol_mm=3.0, detect_prob=0.95)
+    layout = np.asarray(draw_stream(jax.random.PRNGKey(1001), scene, 3, StreamSpec("uniform", non_overlapping=True),
+                                    True, np.float64))
+    cfg = make_line(scene, 2, base_x_mm=BASE2, scope="window", sharing="lanes", lanes_y_mm=(-225.0,))
+    speed = 12.0
+    df = run_line_events(scene, cfg, layout, speed, dtype=np.float64, vision=True, seed=1)
+    missed = df[df["status"] == "missed"]
+    assert (missed["robot"] == 0).any() and "pick_failed" in set(missed["cause"])
+    x0 = layout.reshape(-1, 2)[missed["item"].to_numpy(), 0]
+    own = (x0 - np.asarray(BASE2)[missed["robot"].to_numpy()] - scene.x_min_mm) / speed
+    assert np.abs(missed["t_pick_s"].to_numpy() - own).max() <= 4 * scene.detect_sigma_mm / speed

@@ -235,7 +235,7 @@ class _TrackSteps(NamedTuple):
     """A window-scope sensed run as the front end's outcome reads a run of boxes
     (:func:`deltasort_jax.engine.frontend.vision_run`): the tracks cut into rows of its box
     width, ``events.item`` the row position of each attempted track (-1 else),
-    ``events.status`` the attempt's outcome, ``lost_t`` when an unattempted track was given up."""
+    ``events.status`` the attempt's outcome, ``lost_t`` when a track that placed nothing was given up."""
 
     events: Any
     lost_t: Any
@@ -312,7 +312,8 @@ class LineRun(NamedTuple):
         t_start, t_pick, t_place: (T,) s (NaN if lost).
         pick_xy, place_xy: (T, 2) mm (NaN if lost).
         pick_path, place_path: (T,) mm.
-        lost_t: (T,) when the item was lost (inf if taken), s.
+        lost_t: (T,) when the item was lost (inf if taken), s; sensed runs: when the track was
+            given up, i.e. crossed the last window that could take it, unless it placed its item.
         t_free: (K,) when each robot finished its last pick (its last place dwell end).
         busy_s: (K,) each robot's busy time (t_start to the end of the place dwell).
         owner: (T,) int32 the rule's owner of each item (-1: none).
@@ -638,7 +639,10 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
     return LineRun(
         robot=taker, box=ri[:, 0], slot=ri[:, 1], t_start=rf[:, 0], t_pick=rf[:, 1], t_place=rf[:, 2],
         pick_xy=rf[:, 3:5], place_xy=rf[:, 5:7], pick_path=rf[:, 7], place_path=rf[:, 8],
-        lost_t=jnp.where(lost, cross, inf), t_free=c.t_end, busy_s=c.busy, owner=owner, steps=c.steps,
+        # sensed: a track that placed nothing (not attempted, failed, phantom) gives its item up when it
+        # leaves the window of the last robot that may take it, as an untaken item of the truth run
+        lost_t=jnp.where(lost if sense is None else ri[:, 2] != PICKED, cross, inf), t_free=c.t_end,
+        busy_s=c.busy, owner=owner, steps=c.steps,
         overflow=c.overflow, capped=jnp.isfinite(jnp.min(c.t)),
         status=None if sense is None else jnp.where(lost, EMPTY, ri[:, 2]),
     )

@@ -523,10 +523,12 @@ def window_sensed_events_frame(vres, robots: int, last_taker: bool) -> pd.DataFr
     cause = np.asarray(vres.cause)
     (item,) = np.nonzero(cause >= 0)
     last = np.full(cause.shape[0], robots - 1)
-    if not last_taker:  # the owner of a track naming it (the last such track)
+    if not last_taker:  # the most downstream owner among the tracks naming it (its loss time is theirs)
         owner = np.asarray(run.owner)
         named = track_item >= 0
-        last[track_item[named]] = owner[named]
+        last[:] = -1
+        np.maximum.at(last, track_item[named], owner[named])
+        last[last < 0] = robots - 1
     missed = pd.DataFrame({
         "beat": pd.array([pd.NA] * len(item), dtype="Int64"),
         "slot": pd.array([pd.NA] * len(item), dtype="Int64"),
