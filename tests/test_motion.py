@@ -240,7 +240,7 @@ def test_intercept_time__rolled_equals_unrolled_bit_for_bit(dtype):
     p, a = (x.astype(dtype) for x in _random_points(rng, 2000))
     for v in (7.0, 150.0, scene.max_belt_speed_mm_s / 2):
         params = make_params(scene, belt_speed_mm_s=v, dtype=dtype)
-        f = [jax.jit(jax.vmap(lambda q, b, r=r: intercept_time(q, b, params, rolled=r))) for r in (False, True)]
+        f = [jax.jit(jax.vmap(lambda q, b, r=r, pp=params: intercept_time(q, b, pp, rolled=r))) for r in (False, True)]
         np.testing.assert_array_equal(np.asarray(f[0](p, a)), np.asarray(f[1](p, a)))
 
 
