@@ -17,7 +17,7 @@ from deltasort_jax.engine.frontend import CAUSES
 from deltasort_jax.engine.streams import StreamSpec, draw_stream
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import load_scene
-from deltasort_jax.runtime.line import make_line, run_line_events
+from deltasort_jax.runtime.line import line_summary, make_line, run_line_events
 
 SCENE = load_scene("paper")
 PERFECT = SCENE.replace(detect_prob=1.0, detect_sigma_mm=0.0, filter_tol_mm=1e-3, encoder_resolution_mm=0.0)
@@ -78,6 +78,17 @@ def test_a_noisy_camera_in_the_window_scope_keeps_the_invariants_of_a_sensed_run
     local_x = picked["pick_x_mm"].to_numpy() - np.asarray(BASE2)[picked["robot"].to_numpy()]
     assert (local_x >= scene.x_min_mm - 1e-6).all() and (local_x <= scene.x_max_mm + 1e-6).all()
     assert picked[["robot", "beat", "slot"]].drop_duplicates().shape[0] == len(picked)  # every slot once
+    # the summary counts the wasted attempts' time as busy (the engine's own busy time, per robot)
+    summary = line_summary(scene, cfg, df)
+    wasted = df[df["status"].isin(["pick_failed", "phantom"])]
+    end = max((picked["t_place_s"] + scene.place_dwell_s).max(), (wasted["t_pick_s"] + scene.pick_dwell_s).max(),
+              df.loc[df["status"] == "missed", "t_pick_s"].max())
+    assert summary["total_time_s"] == pytest.approx(end, abs=1e-6)
+    for r in (0, 1):
+        mine = att[att["robot"] == r]
+        busy = np.where(mine["status"] == "picked", mine["t_place_s"] + scene.place_dwell_s,
+                        mine["t_pick_s"] + scene.pick_dwell_s) - mine["t_start_s"]
+        assert summary["utilisation_per_robot"][r] == pytest.approx(busy.sum() / end, abs=2e-6)
 
 
 def test_cli_line_vision_in_the_window_scope(capsys):

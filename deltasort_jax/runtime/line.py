@@ -548,9 +548,14 @@ def line_summary(scene: Scene, cfg: LineConfig, df: pd.DataFrame) -> dict[str, A
     k = cfg.robots
     picked = df[df["status"] == "picked"]
     missed = df[df["status"] == "missed"]
+    # a sensed run's failed and phantom attempts keep their robot busy to the end of the pick dwell
+    wasted = df[df["status"].isin(["pick_failed", "phantom"])]
     t_end = float(np.nanmax(np.concatenate([picked["t_place_s"].to_numpy(np.float64) + scene.place_dwell_s,
+                                            wasted["t_pick_s"].to_numpy(np.float64) + scene.pick_dwell_s,
                                             missed["t_pick_s"].to_numpy(np.float64), [0.0]])))
-    busy = (picked["t_place_s"] + scene.place_dwell_s - picked["t_start_s"]).groupby(picked["robot"]).sum()
+    busy = pd.concat([picked["t_place_s"] + scene.place_dwell_s - picked["t_start_s"],
+                      wasted["t_pick_s"] + scene.pick_dwell_s - wasted["t_start_s"]]).groupby(
+        pd.concat([picked["robot"], wasted["robot"]])).sum()
     per = picked.groupby("robot").size()
     items = len(picked) + len(missed)
     return {
