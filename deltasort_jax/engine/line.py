@@ -598,10 +598,11 @@ def simulate_line_window(items_xy, params: Params, lp: LineParams, spec: LineSpe
                                status]).astype(jnp.int32)
             taken = c.taken.at[jnp.where(has, it, c.taken.shape[0])].set(gone | placed, mode="drop")
         t_new = jnp.where(has, t_att + jnp.where(placed & full, lp.box_change_s, 0.0), t_next)
-        nan_p = jnp.where(placed, 0.0, jnp.nan).astype(dtype)  # place fields of a failed attempt: NaN
-        row_f = jnp.stack([t, t_pick, t_place + nan_p, pick_xy[0] + b, pick_xy[1], slot[0] + b + nan_p,
-                           slot[1] + nan_p, s1, s2 + nan_p]) if sense is not None else jnp.stack(
-            [t, t_pick, t_place, pick_xy[0] + b, pick_xy[1], slot[0] + b, slot[1], s1, s2])
+        def place(a):  # the place fields of an attempt that placed nothing: NaN
+            return a if sense is None else jnp.where(placed, a, jnp.nan)
+
+        row_f = jnp.stack([t, t_pick, place(t_place), pick_xy[0] + b, pick_xy[1], place(slot[0] + b),
+                           place(slot[1]), s1, place(s2)])
         return _WCarry(
             t=c.t.at[r].set(t_new),
             p=c.p.at[:, r].set(jnp.where(placed, slot, jnp.where(has, pick_xy, pr))),

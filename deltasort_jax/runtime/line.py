@@ -40,6 +40,7 @@ from ..engine.line import (
     window_items_needed,
 )
 from ..engine.policies import check_policy, standalone_policies
+from ..engine.simulate import EMPTY
 from ..engine.vision import vision_params, vision_sizes
 from ..model.scene import Scene, check_order, make_params
 from .frontend import camera_keys
@@ -381,7 +382,7 @@ def _one_window(spec: LineSpec):
 @functools.cache
 def _one_sensed(spec: LineSpec, sizes, rule: tuple = ("free", 1, None, None)):
     # rule: (sharing, robots, quota, lanes_y_mm), the window scope's owners of the tracks
-    owner_of = None if spec.scope == "beat" else functools.partial(lambda y, r: track_owners(y, *r), r=rule)
+    owner_of = None if spec.scope == "beat" else (lambda y: track_owners(y, *rule))
     return jax.jit(lambda key, layout, params, lp, vp: vision_line_run(key, layout, params, lp, vp, sizes, spec,
                                                                        owner_of))
 
@@ -462,35 +463,54 @@ def _robot_boxes(df: pd.DataFrame, robot_of_beat: np.ndarray, robots: int) -> No
     df["beat"] = box_no[beat]
 
 
+def _attempt_rows(run, sel, item, status) -> pd.DataFrame:
+    """Event rows of the records ``sel`` of a window-scope :class:`LineRun` (numpy): ``item``
+    and ``status`` per selected record; ``beat`` and ``slot`` only where ``status`` is
+    ``picked``."""
+    f64 = lambda a: np.asarray(a, np.float64)[sel]  # noqa: E731
+    status = np.asarray(status, dtype=object)
+    placed = status == "picked"
+    rows = pd.DataFrame({
+        "beat": pd.array(np.asarray(run.box)[sel], dtype="Int64"),
+        "slot": pd.array(np.asarray(run.slot)[sel], dtype="Int64"),
+        "robot": np.asarray(run.robot)[sel], "item": np.asarray(item, np.int64), "status": status,
+        "t_start_s": f64(run.t_start), "t_pick_s": f64(run.t_pick),
+        "pick_x_mm": f64(run.pick_xy)[:, 0], "pick_y_mm": f64(run.pick_xy)[:, 1],
+        "t_place_s": f64(run.t_place), "place_x_mm": f64(run.place_xy)[:, 0],
+        "place_y_mm": f64(run.place_xy)[:, 1], "pick_path_mm": f64(run.pick_path),
+        "place_path_mm": f64(run.place_path), "_key": f64(run.t_start),
+    })
+    rows.loc[~placed, ["beat", "slot"]] = pd.NA
+    return rows
+
+
+def _missed_rows(item, robot, lost_t, cause) -> pd.DataFrame:
+    """``missed`` event rows (no box or slot), loss time in ``t_pick_s``."""
+    nas = pd.array([pd.NA] * len(item), dtype="Int64")
+    lost_t = np.asarray(lost_t, np.float64)
+    return pd.DataFrame({"beat": nas, "slot": nas.copy(), "robot": robot, "item": np.asarray(item, np.int64),
+                         "status": "missed", "t_pick_s": lost_t, "cause": cause, "_key": lost_t})
+
+
+def _time_ordered(attempts: pd.DataFrame, missed: pd.DataFrame) -> pd.DataFrame:
+    """The rows in time order (an attempt's decision time, a miss's loss time; ties by robot)."""
+    frames = [f for f in (attempts, missed) if len(f)]
+    df = pd.concat(frames, ignore_index=True) if frames else attempts
+    for col in ("beat", "slot"):
+        df[col] = df[col].astype("Int64")
+    return df.sort_values(["_key", "robot", "status"], kind="stable").drop(columns="_key")
+
+
 def window_events_frame(res, perm, last_robot) -> pd.DataFrame:
     """Event rows of a window-scope run (per item records, :class:`LineRun`), in time order
     (the decision time ``t_start_s`` of picks and the loss time of misses; ties by robot).
     ``perm`` (T,) maps sorted positions to item ids, ``last_robot`` (T,) is the robot whose
     window a lost item left last (the ``robot`` of its missed row)."""
-    robot = np.asarray(res.robot)
-    got = robot >= 0
-    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
-    picked = pd.DataFrame({
-        "beat": np.asarray(res.box)[got], "slot": np.asarray(res.slot)[got], "robot": robot[got],
-        "item": perm[got], "status": "picked", "t_start_s": f64(res.t_start)[got], "t_pick_s": f64(res.t_pick)[got],
-        "pick_x_mm": f64(res.pick_xy)[got, 0], "pick_y_mm": f64(res.pick_xy)[got, 1],
-        "t_place_s": f64(res.t_place)[got], "place_x_mm": f64(res.place_xy)[got, 0],
-        "place_y_mm": f64(res.place_xy)[got, 1], "pick_path_mm": f64(res.pick_path)[got],
-        "place_path_mm": f64(res.place_path)[got], "_key": f64(res.t_start)[got],
-    })
+    got = np.asarray(res.robot) >= 0
     lost = ~got
-    last = np.asarray(last_robot)[lost]
-    missed = pd.DataFrame({
-        "beat": pd.array([pd.NA] * int(lost.sum()), dtype="Int64"),
-        "slot": pd.array([pd.NA] * int(lost.sum()), dtype="Int64"),
-        "robot": last, "item": perm[lost], "status": "missed",
-        "t_pick_s": f64(res.lost_t)[lost], "cause": "passed", "_key": f64(res.lost_t)[lost],
-    })
-    frames = [f for f in (picked, missed) if len(f)]
-    df = pd.concat(frames, ignore_index=True) if frames else picked
-    for col in ("beat", "slot"):
-        df[col] = df[col].astype("Int64")
-    return df.sort_values(["_key", "robot", "status"], kind="stable").drop(columns="_key")
+    return _time_ordered(_attempt_rows(res, got, perm[got], ["picked"] * int(got.sum())),
+                         _missed_rows(perm[lost], np.asarray(last_robot)[lost], np.asarray(res.lost_t)[lost],
+                                      "passed"))
 
 
 def window_sensed_events_frame(vres, robots: int, last_taker: bool) -> pd.DataFrame:
@@ -499,48 +519,24 @@ def window_sensed_events_frame(vres, robots: int, last_taker: bool) -> pd.DataFr
     and ``slot``), ``pick_failed`` or ``phantom`` (no box, slot or place fields) -- and one
     ``missed`` row per true item never placed, with its ``cause`` (the front end's,
     :data:`deltasort_jax.engine.frontend.CAUSES`); ``item`` is the true item's index in the
-    layout. A missed row's ``robot`` is the last robot that could have taken it (its track's
-    owner under a rule that passes nothing on, else the last robot). Time order as
-    :func:`window_events_frame`."""
+    layout. A missed row's ``robot`` is the last robot that could have taken it (the most
+    downstream owner of its tracks under a rule that passes nothing on, else the last robot).
+    Time order as :func:`window_events_frame`."""
     run = vres.result
     status = np.asarray(run.status)
     track_item = np.asarray(vres.track_item).reshape(-1)
-    att = status > 0
-    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
-    ok = status == 1
-    attempts = pd.DataFrame({
-        "beat": pd.array(np.where(ok, run.box, 0)[att], dtype="Int64"),
-        "slot": pd.array(np.where(ok, run.slot, 0)[att], dtype="Int64"),
-        "robot": np.asarray(run.robot)[att], "item": track_item[att].astype(np.int64),
-        "status": [_STEP_STATUS[int(c)] for c in status[att]],
-        "t_start_s": f64(run.t_start)[att], "t_pick_s": f64(run.t_pick)[att],
-        "pick_x_mm": f64(run.pick_xy)[att, 0], "pick_y_mm": f64(run.pick_xy)[att, 1],
-        "t_place_s": f64(run.t_place)[att], "place_x_mm": f64(run.place_xy)[att, 0],
-        "place_y_mm": f64(run.place_xy)[att, 1], "pick_path_mm": f64(run.pick_path)[att],
-        "place_path_mm": f64(run.place_path)[att], "_key": f64(run.t_start)[att],
-    })
-    attempts.loc[~ok[att], ["beat", "slot"]] = pd.NA
+    att = status != EMPTY
+    attempts = _attempt_rows(run, att, track_item[att], [_STEP_STATUS[int(c)] for c in status[att]])
     cause = np.asarray(vres.cause)
     (item,) = np.nonzero(cause >= 0)
     last = np.full(cause.shape[0], robots - 1)
     if not last_taker:  # the most downstream owner among the tracks naming it (its loss time is theirs)
-        owner = np.asarray(run.owner)
         named = track_item >= 0
         last[:] = -1
-        np.maximum.at(last, track_item[named], owner[named])
+        np.maximum.at(last, track_item[named], np.asarray(run.owner)[named])
         last[last < 0] = robots - 1
-    missed = pd.DataFrame({
-        "beat": pd.array([pd.NA] * len(item), dtype="Int64"),
-        "slot": pd.array([pd.NA] * len(item), dtype="Int64"),
-        "robot": last[item], "item": item.astype(np.int64), "status": "missed",
-        "t_pick_s": f64(vres.lost_t)[item], "cause": [CAUSES[int(c)] for c in cause[item]],
-        "_key": f64(vres.lost_t)[item],
-    })
-    frames = [f for f in (attempts, missed) if len(f)]
-    df = pd.concat(frames, ignore_index=True) if frames else attempts
-    for col in ("beat", "slot"):
-        df[col] = df[col].astype("Int64")
-    return df.sort_values(["_key", "robot", "status"], kind="stable").drop(columns="_key")
+    missed = _missed_rows(item, last[item], np.asarray(vres.lost_t)[item], [CAUSES[int(c)] for c in cause[item]])
+    return _time_ordered(attempts, missed)
 
 
 def line_summary(scene: Scene, cfg: LineConfig, df: pd.DataFrame) -> dict[str, Any]:
