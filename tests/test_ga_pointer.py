@@ -13,11 +13,11 @@ from deltasort_jax.engine.simulate import simulate_beat
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import Scene, make_params
 from deltasort_jax.planners import ga
-from deltasort_jax.planners.ga.operators import pmx_rows
+from deltasort_jax.planners.ga.operators import inverse_rows, inversion_rows, pmx_rows
 from deltasort_jax.planners.ga.planner import pointer_fitness, pointer_form_exact
 
 SCENE = Scene()
-CFG = ga.GAConfig(pop_size=40, generations=1, fitness="pointer")  # the opt-in fast form
+CFG = ga.GAConfig(pop_size=40, generations=1, fitness="pointer")  # the default form
 
 
 @jax.jit
@@ -38,16 +38,19 @@ def _pops(n_plans, seed):
 
 @pytest.mark.parametrize(("order", "speed"), [("bottom_to_top", 7.0), ("top_to_bottom", 40.0)])
 def test_pointer_fitness__equals_the_full_simulation(order, speed):
-    pops = _pops(40, 3)
-    for dtype, tol in ((np.float64, 1e-12), (np.float32, 4e-6)):  # float32: XLA's fused multiply-adds
+    pops = _pops(200, 3)
+    # bit for bit, float32 included: the pointer form computes the moves with the
+    # engine's own expressions (written by hand, XLA fused them differently: 5 % of the
+    # plans ended 1-2 ulp apart, which steered the GA's search elsewhere)
+    for dtype in (np.float64, np.float32):
         params = make_params(SCENE, order, speed, dtype=dtype)
         assert bool(pointer_form_exact(params))
         items = jnp.asarray(random_beats(jax.random.PRNGKey(int(speed)), SCENE, 1, dtype=dtype))[0]
         want = np.asarray(_scan_fitness(pops, items, params))
         got = np.asarray(_pointer(pops, items, params))
-        np.testing.assert_allclose(got, want, rtol=tol, atol=0)
-        if dtype == np.float64:  # population_fitness takes the pointer form here
-            np.testing.assert_allclose(np.asarray(_population(pops, items, params)), got, rtol=0, atol=0)
+        np.testing.assert_array_equal(got, want)
+        # population_fitness takes the pointer form here
+        np.testing.assert_array_equal(np.asarray(_population(pops, items, params)), got)
         if speed > 20:
             assert want.max() > 100.0  # plans that lose items are penalised in both forms
 
@@ -71,3 +74,29 @@ def test_pmx_rows__same_children_as_pmx():
     want = jax.jit(jax.vmap(ga.pmx))(p1, p2, cuts[:, 0], cuts[:, 1])
     got = jax.jit(pmx_rows)(p1, p2, cuts[:, 0], cuts[:, 1])
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_pmx_rows__given_the_parents_ranks_and_the_row_operators():
+    n, c = SCENE.items_per_beat, 64
+    p1, p2 = _pops(c, 9), _pops(c, 10)
+    cuts = jax.random.randint(jax.random.PRNGKey(11), (c, 4), 0, n)
+    want = jax.vmap(ga.pmx)(p1, p2, cuts[:, 0], cuts[:, 1])
+    ranks = jax.vmap(ga.ranks_of)(p1)
+    np.testing.assert_array_equal(np.asarray(inverse_rows(p1)), np.asarray(ranks))
+    np.testing.assert_array_equal(np.asarray(pmx_rows(p1, p2, cuts[:, 0], cuts[:, 1], ranks)), np.asarray(want))
+    np.testing.assert_array_equal(np.asarray(inversion_rows(p1, cuts[:, 2], cuts[:, 3])),
+                                  np.asarray(jax.vmap(ga.inversion_mutation)(p1, cuts[:, 2], cuts[:, 3])))
+
+
+def test_plan_beat__the_pointer_and_the_full_fitness_plan_the_same_beats():
+    sizes = dict(pop_size=24, generations=15)
+    params = make_params(SCENE, "top_to_bottom", 7.0, dtype=np.float32)
+    items = jnp.asarray(random_beats(jax.random.PRNGKey(12), SCENE, 4, dtype=np.float32))
+    keys = jax.random.split(jax.random.PRNGKey(13), 4)
+    out = {}
+    for form in ("pointer", "full"):
+        cfg = ga.GAConfig(fitness=form, **sizes)
+        fn = jax.jit(jax.vmap(lambda k, xy, cfg=cfg: ga.plan_beat(k, xy, params, cfg.sizes, cfg.params, wait=False)))
+        out[form] = [np.asarray(a) for a in fn(keys, items)]
+    for got, want in zip(out["pointer"], out["full"], strict=True):  # plans, best fitness, history
+        np.testing.assert_array_equal(got, want)

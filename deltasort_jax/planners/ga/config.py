@@ -89,12 +89,12 @@ class GASizes:
             are x-sorted) and the greedy (eq. 11) order; otherwise random, as in the paper.
         beat_batch: beats planned at once (the ``batch_apply`` chunk; bounds memory).
         unroll: ``lax.scan`` unroll of the simulator's slot loop (speed only).
-        fitness: ``"full"`` (the default: every plan simulated by the engine's beat
-            program) or ``"pointer"`` (single beats where
-            :func:`deltasort_jax.planners.ga.planner.pointer_form_exact` holds: the O(1)
-            per-slot pointer form, about 2x faster; the same beat times up to 1-2 float32
-            ulp, which can steer the search to other plans, so it is opt-in and the
-            published GES numbers use ``"full"``).
+        fitness: ``"pointer"`` (the default: single beats where
+            :func:`deltasort_jax.planners.ga.planner.pointer_form_exact` holds, as in the
+            paper's scene, take the O(1)-per-slot pointer form, about 2.5x faster than the
+            full simulation and equal to it bit for bit, float32 included (tested); other
+            beats and scenes run the full simulation) or ``"full"`` (every plan simulated
+            by the engine's beat program).
     """
 
     pop_size: int = 100
@@ -105,7 +105,7 @@ class GASizes:
     seed_heuristics: bool = False
     beat_batch: int = 32
     unroll: int = 1
-    fitness: str = "full"
+    fitness: str = "pointer"
 
     def __post_init__(self) -> None:
         _int_in("pop_size", self.pop_size, 2, 1_000_000)
@@ -128,7 +128,7 @@ class GASizes:
 
 
 SIZES = tuple(f.name for f in dataclasses.fields(GASizes))
-FITNESS_FORMS = ("full", "pointer")
+FITNESS_FORMS = ("pointer", "full")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,7 +153,7 @@ class GAConfig:
     miss_penalty_s: float = DEFAULT_PARAMS.miss_penalty_s
     beat_batch: int = 32
     unroll: int = 1
-    fitness: str = "full"
+    fitness: str = "pointer"
 
     def __post_init__(self) -> None:
         self.validate()

@@ -73,27 +73,63 @@ def pmx(p1, p2, a, b):
     return jnp.where(in_seg, p1, step[p2]).astype(p1.dtype)
 
 
-def _take_rows(arr, idx):
-    """``arr[c, idx[c, k]]`` for every row c: one flat gather (XLA:CPU runs it ~1.3x
-    faster than the batched gather a ``vmap`` of ``arr[idx]`` becomes)."""
-    c, n = idx.shape
-    off = (jnp.arange(c, dtype=idx.dtype) * arr.shape[1])[:, None]
-    return arr.reshape(-1)[(idx + off).reshape(-1)].reshape(c, n)
+def take_rows(arr, idx):
+    """``arr[c, idx[c, k]]`` for every row c (indices in range by construction): a
+    ``take_along_axis`` that promises in-bounds indices, which XLA:CPU runs about 2.8x
+    faster than a clamped flat gather (0.46 vs 1.3 ns per element, measured)."""
+    return jnp.take_along_axis(arr, idx, axis=-1, mode="promise_in_bounds")
 
 
-def pmx_rows(p1, p2, a, b):
+def inverse_rows(perms):
+    """:func:`ranks_of` of every row of ``perms`` (C, N): one flat scatter of the C N
+    positions (unique, in-bounds indices), about 2x faster than C row scatters."""
+    c, n = perms.shape
+    off = (jnp.arange(c, dtype=perms.dtype) * n)[:, None]
+    pos = jnp.tile(jnp.arange(n, dtype=perms.dtype), c)
+    flat = jnp.zeros(c * n, perms.dtype).at[(perms + off).reshape(-1)].set(pos, unique_indices=True,
+                                                                           mode="promise_in_bounds")
+    return flat.reshape(c, n)
+
+
+def pmx_rows(p1, p2, a, b, pos1=None):
     """:func:`pmx` of C pairs at once: ``p1``, ``p2`` (C, N), cut points ``a``, ``b`` (C,);
-    the same children, with flat gathers (:func:`_take_rows`). Returns (C, N)."""
+    the same children (tested), followed in position space.
+
+    With ``sigma(k) = pos1[p2[k]]`` (where p1 holds the gene that p2 holds at ``k``),
+    :func:`pmx`'s chain from an outside position ``i`` (``g <- p2[pos1[g]]`` while ``g``
+    lies in p1's segment) visits the positions ``i, sigma(i), sigma^2(i), ...`` while
+    ``sigma`` lands in ``[a, b]``, and the child takes ``p2`` at the last of them. So
+    ``tau(k) = sigma(k)`` if that is in the segment, else ``k``; its fixed point is
+    reached by pointer doubling (chains visit distinct segment positions: fewer than
+    N steps), and the child is ``p1`` in the segment, ``p2[tau^inf]`` outside.
+
+    Args:
+        p1, p2: (C, N) permutations.
+        a, b: (C,) cut points in [0, N), either order.
+        pos1: (C, N) ``ranks_of`` of each row of ``p1`` if the caller has them (the
+            GA carries its population's ranks), else computed (:func:`inverse_rows`).
+    Returns:
+        (C, N) children.
+    """
     c, n = p1.shape
     a, b = _ordered(a, b)
+    lo, hi = a[:, None].astype(p1.dtype), b[:, None].astype(p1.dtype)
     pos = jnp.arange(n, dtype=p1.dtype)
-    in_seg = (pos >= a[:, None]) & (pos <= b[:, None])
-    off = (jnp.arange(c, dtype=p1.dtype) * n)[:, None]
-    pos1 = jnp.zeros(c * n, p1.dtype).at[(p1 + off).reshape(-1)].set(jnp.tile(pos, c)).reshape(c, n)
-    step = jnp.where(_take_rows(in_seg, pos1), _take_rows(p2, pos1), pos).astype(p1.dtype)
-    for _ in range(max(1, math.ceil(math.log2(n)))):  # step^(2^k): chains are shorter than N
-        step = _take_rows(step, step)
-    return jnp.where(in_seg, p1, _take_rows(step, p2)).astype(p1.dtype)
+    if pos1 is None:
+        pos1 = inverse_rows(p1)
+    sigma = take_rows(pos1.astype(p1.dtype), p2)
+    tau = jnp.where((sigma >= lo) & (sigma <= hi), sigma, pos)
+    for _ in range(max(1, math.ceil(math.log2(n)))):  # tau^(2^k): chains are shorter than N
+        tau = take_rows(tau, tau)
+    return jnp.where((pos >= lo) & (pos <= hi), p1, take_rows(p2, tau))
+
+
+def inversion_rows(perms, a, b):
+    """:func:`inversion_mutation` of every row: ``perms`` (C, N), ``a``, ``b`` (C,)."""
+    a, b = _ordered(a, b)
+    lo, hi = a[:, None], b[:, None]
+    pos = jnp.arange(perms.shape[1], dtype=lo.dtype)
+    return take_rows(perms, jnp.where((pos >= lo) & (pos <= hi), lo + hi - pos, pos).astype(perms.dtype))
 
 
 def swap_mutation(perm, i, j):
@@ -122,5 +158,6 @@ def tournament(draws, fitness):
 
 
 CROSSOVER_FNS = {"ox1": ox1, "pmx": pmx}
-# the row-batched forms ask() uses (the same children as vmap of CROSSOVER_FNS, tested)
-CROSSOVER_ROWS = {"ox1": jax.vmap(ox1), "pmx": pmx_rows}
+# the row-batched forms ask() uses (the same children as vmap of CROSSOVER_FNS, tested);
+# they take the first parents' ranks as ``pos1`` (only PMX uses them)
+CROSSOVER_ROWS = {"ox1": lambda p1, p2, a, b, pos1=None: jax.vmap(ox1)(p1, p2, a, b), "pmx": pmx_rows}

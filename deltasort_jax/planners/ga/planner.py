@@ -33,11 +33,11 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ...engine.simulate import beat_tables, simulate_beat
-from ...model.motion import contraction_slope, intercept_time, move_duration
+from ...engine.simulate import _moves, beat_tables, simulate_beat
+from ...model.motion import contraction_slope, move_duration
 from ..base import Plan
 from .config import GAParams, GASizes
-from .operators import CROSSOVER_ROWS, inversion_mutation, ranks_of, swap_mutation, tournament
+from .operators import CROSSOVER_ROWS, inverse_rows, inversion_rows, ranks_of, swap_mutation, tournament
 
 
 class GAState(NamedTuple):
@@ -49,6 +49,9 @@ class GAState(NamedTuple):
         best_member: (N,) int32 best permutation seen so far.
         best_fitness: () its fitness, s.
         generation: () int32 number of :func:`tell` calls so far.
+        ranks: (P, N) int32 ``ranks_of`` of each row of ``population`` (the order
+            policy's priorities, and PMX's gene positions), or None (then computed
+            where needed).
     """
 
     population: Any
@@ -56,6 +59,7 @@ class GAState(NamedTuple):
     best_member: Any
     best_fitness: Any
     generation: Any
+    ranks: Any = None
 
 
 def _below(bits, n):
@@ -85,6 +89,7 @@ def init(key, n_items: int, config: GASizes, seeds=None, dtype=jnp.float32) -> G
         best_member=pop[0],
         best_fitness=jnp.array(jnp.inf, dtype),
         generation=jnp.array(0, jnp.int32),
+        ranks=inverse_rows(pop),
     )
 
 
@@ -106,21 +111,23 @@ def ask(key, state: GAState, config: GASizes, ga_params: GAParams):
     bits = jax.random.bits(key, (n_child, 2 * ts + 9), jnp.uint32)
     winners = tournament(_below(bits[:, : 2 * ts], npop).reshape(n_child, 2, ts), fit)
     p1, p2 = pop[winners[:, 0]], pop[winners[:, 1]]
+    pos1 = None if state.ranks is None else state.ranks[winners[:, 0]]
     cut = _below(bits[:, 2 * ts: 2 * ts + 6], n)
     u = _unit(bits[:, 2 * ts + 6:])
     rate = lambda r: jnp.asarray(r, u.dtype)
-    cross = CROSSOVER_ROWS[config.crossover](p1, p2, cut[:, 0], cut[:, 1])
+    cross = CROSSOVER_ROWS[config.crossover](p1, p2, cut[:, 0], cut[:, 1], pos1)
     child = jnp.where((u[:, 0] < rate(ga_params.crossover_rate))[:, None], cross, p1)
     swapped = jax.vmap(swap_mutation)(child, cut[:, 2], cut[:, 3])
     child = jnp.where((u[:, 1] < rate(ga_params.swap_rate))[:, None], swapped, child)
-    inverted = jax.vmap(inversion_mutation)(child, cut[:, 4], cut[:, 5])
+    inverted = inversion_rows(child, cut[:, 4], cut[:, 5])
     child = jnp.where((u[:, 2] < rate(ga_params.inversion_rate))[:, None], inverted, child)
     return jnp.concatenate([pop[: config.elite], child], axis=0)
 
 
-def tell(population, fitness, state: GAState) -> GAState:
+def tell(population, fitness, state: GAState, ranks=None) -> GAState:
     """Take the evaluated population: sort it by fitness (NaN -> +inf, stable) and
-    update the best member seen so far."""
+    update the best member seen so far. ``ranks`` (P, N): ``ranks_of`` of each row of
+    ``population`` if the caller has them (kept, sorted alike), else None."""
     fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
     order = jnp.argsort(fitness, stable=True)
     pop, fit = population[order], fitness[order]
@@ -131,6 +138,7 @@ def tell(population, fitness, state: GAState) -> GAState:
         best_member=jnp.where(better, pop[0], state.best_member),
         best_fitness=jnp.where(better, fit[0], state.best_fitness).astype(fit.dtype),
         generation=state.generation + 1,
+        ranks=None if ranks is None else ranks[order],
     )
 
 
@@ -166,21 +174,22 @@ def plan_fitness(perm, items_xy, params, config: GASizes, ga_params: GAParams, t
 
 
 def population_fitness(population, items_xy, params, config: GASizes, ga_params: GAParams, t0=0.0,
-                       robot_xy=None, wait: bool = True):
+                       robot_xy=None, wait: bool = True, ranks=None):
     """:func:`plan_fitness` of every plan of a population (P, N) -> (P,).
 
-    With ``config.fitness == "pointer"``, single beats (``wait`` False) where
-    :func:`pointer_form_exact` holds (the paper's scene): :func:`pointer_fitness`, O(1)
-    per plan and slot. Otherwise (the default) one
+    With ``config.fitness == "pointer"`` (the default), single beats (``wait`` False)
+    where :func:`pointer_form_exact` holds (the paper's scene): :func:`pointer_fitness`,
+    O(1) per plan and slot, the same values bit for bit. Otherwise one
     plan-batched simulation of the beat (:func:`deltasort_jax.engine.simulate.simulate_beat`
     with ``priority`` (N, P): the plans share the beat's tables and the per-step
     reductions run across contiguous plans). The same numbers as ``vmap(plan_fitness)``,
     up to the rounding of the reachability test (:class:`deltasort_jax.engine.simulate.BeatTables`)
     and, in float32, of XLA's fused multiply-adds (1-2 ulp of the beat time, tested).
+    ``ranks`` (P, N): ``ranks_of`` of each row if the caller has them (else computed).
     """
     def full(population):
-        ranks = jax.vmap(ranks_of)(population).T  # (N, P): item-major
-        res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=ranks,
+        priority = (inverse_rows(population) if ranks is None else ranks).T  # (N, P): item-major
+        res = simulate_beat(items_xy, params, "order", t0, robot_xy, priority=priority,
                             unroll=config.unroll, wait=wait)
         return _fitness(res, ga_params)
 
@@ -229,8 +238,11 @@ def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, r
     taken if the clock is before its deadline from where the robot stands (row ``i`` of
     :func:`deltasort_jax.engine.simulate.beat_tables`' deadline table, as the engine's
     plan batch), else it is lost and the pointer moves on (a short ``while_loop``);
-    then eq. 9 (:func:`deltasort_jax.model.motion.intercept_time` with ``early_exit``), the dwells and the move to the slot, in
-    the engine's operations and order. Valid where :func:`pointer_form_exact` holds
+    then eq. 9 (:func:`deltasort_jax.model.motion.intercept_time`, its fixed steps
+    unrolled as in the engine: they cost less than the ``early_exit`` loop's
+    iterations, 29 vs 42 ms per beat, and give the same values, since a step from a
+    fixed point returns it), the dwells and the move to the slot, in the engine's
+    operations and order. Valid where :func:`pointer_form_exact` holds
     (:func:`population_fitness` checks it and falls back to the full simulation);
     equal to it bit for bit there (tested).
 
@@ -251,7 +263,6 @@ def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, r
     robot = jnp.asarray(params.start_xy_mm if robot_xy is None else robot_xy, dtype)
     deadline = beat_tables(x0, y0, params, robot).deadline  # (N + 1, N): row i for slot i
     sources = jnp.concatenate([robot[None, :], params.slots_mm[:-1].astype(dtype)])
-    v = params.belt_speed_mm_s
     t0 = jnp.asarray(t0, dtype)
     flat = population.reshape(-1)
     row0 = jnp.arange(npl, dtype=jnp.int32) * n
@@ -271,11 +282,10 @@ def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, r
 
         ptr, j, _ = jax.lax.while_loop(lambda state: jnp.any(state[2]), skip, (ptr, *look(ptr)))
         has = ptr < n
-        ax, ay = x0[j] - v * t, y0[j]
-        tau = intercept_time(src_xy, jnp.stack([ax, ay]), params, early_exit=True)
-        pick_x = ax - v * tau
-        d2 = jnp.sqrt((slot_xy[0] - pick_x) ** 2 + (slot_xy[1] - ay) ** 2)
-        t_place = t + tau + params.pick_dwell_s + move_duration(d2, params)
+        # the engine's own two moves (the same expressions, so the same float32
+        # rounding as the full simulation: written out by hand, XLA fused the pick
+        # point into the distance and 5 % of plans ended 1-2 ulp apart)
+        _, _, _, _, t_place = _moves(src_xy[:, None], x0[j], y0[j], t, slot_xy[:, None], params)
         t_free = t_place + params.place_dwell_s
         return (jnp.where(has, t_free, t), ptr + has, filled + has.astype(jnp.int32)), None
 
@@ -317,17 +327,20 @@ def plan_beat(key, items_xy, params, config: GASizes, ga_params: GAParams, t0=0.
     """
     n = items_xy.shape[0]
     keys = jax.random.split(key, config.generations + 1)  # [init, generation 1 .. G]
-    fitness_of = lambda pop: population_fitness(pop, items_xy, params, config, ga_params, t0, robot_xy, wait)
+    fitness_of = lambda pop, ranks: population_fitness(pop, items_xy, params, config, ga_params, t0, robot_xy,
+                                                       wait, ranks)
     seeds = heuristic_seeds(items_xy, params, t0, robot_xy, wait) if config.seed_heuristics else None
     state = init(keys[0], n, config, seeds, params.belt_speed_mm_s.dtype)
-    state = tell(state.population, fitness_of(state.population), state)
+    state = tell(state.population, fitness_of(state.population, state.ranks), state, state.ranks)
     elite = config.elite
 
     def generation(state, k):
         pop = ask(k, state, config, ga_params)
-        # the elites are unchanged: carry their fitness, evaluate the children only
-        fit = jnp.concatenate([state.fitness[:elite], fitness_of(pop[elite:])])
-        state = tell(pop, fit, state)
+        # the elites are unchanged: carry their fitness and ranks, evaluate the children
+        # only; their ranks serve the fitness and the next generation's PMX alike
+        child_ranks = inverse_rows(pop[elite:])
+        fit = jnp.concatenate([state.fitness[:elite], fitness_of(pop[elite:], child_ranks)])
+        state = tell(pop, fit, state, jnp.concatenate([state.ranks[:elite], child_ranks]))
         return state, state.best_fitness
 
     state, history = jax.lax.scan(generation, state, keys[1:])
