@@ -31,7 +31,10 @@ class Context:
         devices: JAX devices to shard over (``None``: all).
         chunk_single: single beats per chunk.
         chunk_continuous: continuous runs per chunk.
-        chunk_ga: GES beats per chunk.
+        chunk_ga: GES beats per chunk (64: 32 per device on two, the GA's own beat
+            batch; the GA's time per beat grows at small widths, 2 beats per device
+            ran 2.6x slower per beat, and in float32 the width changes the plans by
+            rounding, see README "The GA planner").
         dtype: float dtype of the simulation.
         stream: the item stream of the sweeps' random layouts
             (:class:`deltasort_jax.engine.streams.StreamSpec`; None: the paper's beats).
@@ -46,7 +49,7 @@ class Context:
     devices: int | None = None
     chunk_single: int = 2048
     chunk_continuous: int = 200  # = the default stream count: no padded runs
-    chunk_ga: int = 4
+    chunk_ga: int = 64
     dtype: Any = np.float32
     stream: Any = None
     vision: bool = False

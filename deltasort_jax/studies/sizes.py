@@ -103,7 +103,7 @@ GA: dict[str, dict] = {
 
 # sweep chunk widths (examples per compiled call) of each profile
 CHUNKS: dict[str, dict] = {
-    "full": {"chunk_single": 2048, "chunk_continuous": 200, "chunk_ga": 4},
+    "full": {"chunk_single": 2048, "chunk_continuous": 200, "chunk_ga": 64},
     "quick": {"chunk_single": 256, "chunk_continuous": 32, "chunk_ga": 2},
     "test": {"chunk_single": 256, "chunk_continuous": 32, "chunk_ga": 2},
 }
