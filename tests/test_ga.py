@@ -177,6 +177,35 @@ def test_ask_tell__children_are_permutations_and_elites_survive(crossover):
     assert int(state.generation) == 5
 
 
+def test_ask_tell__run_in_a_scan_from_init_with_the_ranks_carried():
+    # tell keeps the state's structure (the ranks are recomputed when the caller has
+    # none), so an evosax-style scan of ask / tell starts from init
+    cfg = ga.GAConfig(pop_size=8, elite=2, tournament_size=2)
+    n = 7
+    fitness = jax.vmap(lambda perm: jnp.sum(perm * jnp.arange(n, dtype=jnp.float64)))
+
+    def step(state, key):
+        pop = ga.ask(key, state, cfg.sizes, cfg.params)
+        return ga.tell(pop, fitness(pop), state), None
+
+    state0 = ga.init(jax.random.PRNGKey(1), n, cfg.sizes, dtype=jnp.float64)
+    state, _ = jax.lax.scan(step, state0, jax.random.split(jax.random.PRNGKey(2), 5))
+    assert int(state.generation) == 5 and _is_perm(state.population, n)
+    np.testing.assert_array_equal(state.ranks, jax.vmap(ga.ranks_of)(state.population))
+
+
+def test_heuristic_seeds__fewer_items_than_slots():
+    scene = Scene(items_per_beat=3)  # 60 slots, 3 items
+    params = make_params(scene, dtype=np.float64)
+    items = jnp.asarray(random_beats(jax.random.PRNGKey(3), scene, 1, dtype=np.float64))[0]
+    seeds = np.asarray(ga.heuristic_seeds(items, params, wait=False))
+    assert seeds.shape == (2, 3) and _is_perm(seeds, 3)
+    # plan_run wants as many items as slots; the GA's own plan_beat takes fewer
+    cfg = ga.GAConfig(pop_size=6, generations=2, seed_heuristics=True)
+    perm, best, _ = ga.plan_beat(jax.random.PRNGKey(4), items, params, cfg.sizes, cfg.params, wait=False)
+    assert _is_perm(perm, 3) and np.isfinite(float(best))
+
+
 def test_tell__nan_fitness_counts_as_worst():
     cfg = ga.GAConfig(pop_size=4, elite=1, tournament_size=2)
     state = ga.init(jax.random.PRNGKey(0), 5, cfg.sizes, dtype=jnp.float64)

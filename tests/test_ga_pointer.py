@@ -55,16 +55,26 @@ def test_pointer_fitness__equals_the_full_simulation(order, speed):
             assert want.max() > 100.0  # plans that lose items are penalised in both forms
 
 
-def test_population_fitness__falls_back_where_the_pointer_form_is_not_exact():
+def test_population_fitness__falls_back_where_the_pointer_form_is_not_exact(monkeypatch):
+    from deltasort_jax.planners.ga import planner
+
     params = make_params(SCENE, "bottom_to_top", 7.0, dtype=np.float64)
     # no dwell and a low bow: a slot can follow the previous one faster than the deadlines move
-    f64 = lambda v: np.asarray(v, np.float64)  # same dtypes as params: the compiled programs are reused
+    f64 = lambda v: np.asarray(v, np.float64)  # noqa: E731
     fast = params._replace(pick_dwell_s=f64(0.0), place_dwell_s=f64(0.0), h_mm=f64(1.0), corner_radius_mm=f64(0.5))
-    assert not bool(pointer_form_exact(fast))
+    assert not bool(pointer_form_exact(fast)) and bool(pointer_form_exact(params))
     pops = _pops(12, 4)
     items = jnp.asarray(random_beats(jax.random.PRNGKey(5), SCENE, 1, dtype=np.float64))[0]
-    np.testing.assert_array_equal(np.asarray(_population(pops, items, fast)),
-                                  np.asarray(_scan_fitness(pops, items, fast)))
+    # the pointer form agrees with the full one on random plans even where its condition
+    # fails (the condition is sufficient, not necessary), so mark which form ran: a
+    # pointer form one second off
+    real = planner.pointer_fitness
+    monkeypatch.setattr(planner, "pointer_fitness", lambda *a, **k: real(*a, **k) + 1.0)
+    fitness = jax.jit(lambda pop, items, params: planner.population_fitness(pop, items, params, CFG.sizes,
+                                                                            CFG.params, wait=False))
+    for p, offset in ((fast, 0.0), (params, 1.0)):
+        np.testing.assert_array_equal(np.asarray(fitness(pops, items, p)),
+                                      np.asarray(_scan_fitness(pops, items, p)) + offset)
 
 
 def test_pmx_rows__same_children_as_pmx():

@@ -12,7 +12,8 @@ item). By concern:
   (traced rates and miss penalty: sweeping them does not recompile) and the
   user-facing :class:`GAConfig` (both, the paper's defaults);
 * :mod:`.operators` -- tournament selection, OX1 / PMX crossover, swap / inversion
-  mutation, on one individual (PMX also row-batched, :func:`pmx_rows`);
+  mutation, on one individual, and row-batched on populations (:func:`pmx_rows`,
+  inversion, the row-wise ranks);
 * :mod:`.planner` -- :func:`init` / :func:`ask` / :func:`tell`, the fitness (the pointer
   form :func:`pointer_fitness` for single beats where :func:`pointer_form_exact`), and
   :func:`plan_beat` (one beat; :func:`plan` is it as a planner).

@@ -1,4 +1,9 @@
-"""Permutation operators of the GA, on one individual (``vmap`` them at the call site).
+"""Permutation operators of the GA: on one individual (``vmap`` them at the call site),
+and row-batched forms on (P, N) populations that the planner uses (:func:`pmx_rows`,
+:func:`inversion_rows`, :func:`inverse_rows`, the gather :func:`take_rows`; tested
+equal to the vmapped ones). Every index they gather or scatter with is a gene, a rank
+or a position of a permutation, so in bounds (the gathers promise it to XLA): the
+rows must be permutations of ``0 .. N - 1``.
 
 An individual is a permutation ``perm`` (N,) of a beat's items: ``perm[r]`` is the
 item picked at rank ``r``. The paper does not name its operators (``docs/model.md#open-parameters``); these are the textbook ones: tournament selection, order

@@ -77,11 +77,15 @@ def _unit(bits):
 # ---------------------------------------------------------------------------------
 def init(key, n_items: int, config: GASizes, seeds=None, dtype=jnp.float32) -> GAState:
     """Initial state: ``pop_size`` uniform random permutations (argsort of random
-    bits), the first rows replaced by ``seeds`` (S, N) if given. Fitness (``dtype``)
-    is +inf until :func:`tell`."""
+    bits), the first rows replaced by ``seeds`` (S, N) if given: permutations of
+    ``0 .. N - 1`` (the operators' gathers assume it; :func:`heuristic_seeds` gives
+    such), S <= ``pop_size``. Fitness (``dtype``) is +inf until :func:`tell`."""
     bits = jax.random.bits(key, (config.pop_size, n_items), jnp.uint32)
     pop = jnp.argsort(bits, axis=1, stable=True).astype(jnp.int32)
     if seeds is not None:
+        if seeds.ndim != 2 or seeds.shape[1] != n_items or seeds.shape[0] > config.pop_size:
+            raise ValueError(f"seeds must be (S, {n_items}) permutations with S <= pop_size = {config.pop_size}, "
+                             f"got shape {tuple(seeds.shape)}")
         pop = pop.at[: seeds.shape[0]].set(seeds.astype(jnp.int32))
     return GAState(
         population=pop,
@@ -127,10 +131,16 @@ def ask(key, state: GAState, config: GASizes, ga_params: GAParams):
 def tell(population, fitness, state: GAState, ranks=None) -> GAState:
     """Take the evaluated population: sort it by fitness (NaN -> +inf, stable) and
     update the best member seen so far. ``ranks`` (P, N): ``ranks_of`` of each row of
-    ``population`` if the caller has them (kept, sorted alike), else None."""
+    ``population`` if the caller has them (kept, sorted alike); else they are computed
+    where the state carries ranks (its structure stays the same, so ``ask`` / ``tell``
+    can run in a ``lax.scan`` from :func:`init`)."""
     fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
     order = jnp.argsort(fitness, stable=True)
     pop, fit = population[order], fitness[order]
+    if ranks is not None:
+        ranks = ranks[order]
+    elif state.ranks is not None:
+        ranks = inverse_rows(pop)
     better = fit[0] < state.best_fitness
     return GAState(
         population=pop,
@@ -138,7 +148,7 @@ def tell(population, fitness, state: GAState, ranks=None) -> GAState:
         best_member=jnp.where(better, pop[0], state.best_member),
         best_fitness=jnp.where(better, fit[0], state.best_fitness).astype(fit.dtype),
         generation=state.generation + 1,
-        ranks=None if ranks is None else ranks[order],
+        ranks=ranks,
     )
 
 
@@ -218,6 +228,10 @@ def pointer_form_exact(params, robot_xy=None, margin_s: float = 1e-3):
     moves of zero length; so ``L |P_a - P_b| + margin_s <= (b - a) dt_min`` for every
     pair of places the robot leaves from suffices (``margin_s`` covers the rounding of
     the float32 deadlines, ~1e-5 s). The paper's scene passes with 0.23 s to spare.
+    The condition is sufficient, not necessary: where it fails (no dwells, a 1 mm
+    bow) the two forms still agreed on 6,000 random plans (float64, 7-300 mm/s), as
+    they would if the move time is subadditive along the robot's path; without a
+    proof of that, :func:`population_fitness` falls back to the full simulation there.
     """
     dtype = params.belt_speed_mm_s.dtype
     start = params.start_xy_mm if robot_xy is None else robot_xy
@@ -261,7 +275,7 @@ def pointer_fitness(population, items_xy, params, ga_params: GAParams, t0=0.0, r
     npl, n = population.shape
     x0, y0 = items_xy[:, 0], items_xy[:, 1]
     robot = jnp.asarray(params.start_xy_mm if robot_xy is None else robot_xy, dtype)
-    deadline = beat_tables(x0, y0, params, robot).deadline  # (N + 1, N): row i for slot i
+    deadline = beat_tables(x0, y0, params, robot).deadline  # (M + 1, N): row i for slot i (M slots)
     sources = jnp.concatenate([robot[None, :], params.slots_mm[:-1].astype(dtype)])
     t0 = jnp.asarray(t0, dtype)
     flat = population.reshape(-1)
@@ -300,9 +314,10 @@ def heuristic_seeds(items_xy, params, t0=0.0, robot_xy=None, wait: bool = True):
     and the greedy (eq. 11) pick sequence, its lost items appended by index."""
     n = items_xy.shape[0]
     res = simulate_beat(items_xy, params, "greedy", t0, robot_xy, wait=wait)
-    item = res.events.item  # (N,) per slot, -1 where the slot stayed empty
-    rank = jnp.arange(n, 2 * n)  # items never picked go after all picked ones
-    rank = rank.at[jnp.where(item >= 0, item, n)].set(jnp.arange(n), mode="drop")
+    item = res.events.item  # (M,) per slot, -1 where the slot stayed empty
+    m = item.shape[0]  # M slots (may differ from the N items)
+    rank = jnp.arange(m, m + n)  # items never picked go after all picked ones
+    rank = rank.at[jnp.where(item >= 0, item, n)].set(jnp.arange(m), mode="drop")
     return jnp.stack([jnp.arange(n), jnp.argsort(rank)]).astype(jnp.int32)
 
 
