@@ -200,10 +200,12 @@ def test_heuristic_seeds__fewer_items_than_slots():
     items = jnp.asarray(random_beats(jax.random.PRNGKey(3), scene, 1, dtype=np.float64))[0]
     seeds = np.asarray(ga.heuristic_seeds(items, params, wait=False))
     assert seeds.shape == (2, 3) and _is_perm(seeds, 3)
-    # plan_run wants as many items as slots; the GA's own plan_beat takes fewer
-    cfg = ga.GAConfig(pop_size=6, generations=2, seed_heuristics=True)
-    perm, best, _ = ga.plan_beat(jax.random.PRNGKey(4), items, params, cfg.sizes, cfg.params, wait=False)
-    assert _is_perm(perm, 3) and np.isfinite(float(best))
+    # plan_run wants as many items as slots; the GA's own init / plan_beat take fewer
+    cfg = ga.GAConfig(pop_size=6, seed_heuristics=True)
+    state = ga.init(jax.random.PRNGKey(4), 3, cfg.sizes, jnp.asarray(seeds), jnp.float64)
+    np.testing.assert_array_equal(state.population[:2], seeds)
+    with pytest.raises(ValueError, match="seeds must be"):
+        ga.init(jax.random.PRNGKey(4), 4, cfg.sizes, jnp.asarray(seeds), jnp.float64)
 
 
 def test_tell__nan_fitness_counts_as_worst():
