@@ -91,8 +91,9 @@ class GASizes:
         unroll: ``lax.scan`` unroll of the simulator's slot loop (speed only).
         fitness: ``"pointer"`` (the default: single beats where
             :func:`deltasort_jax.planners.ga.planner.pointer_form_exact` holds, as in the
-            paper's scene, take the O(1)-per-slot pointer form, about 2.5x faster than the
-            full simulation and equal to it bit for bit, float32 included (tested); other
+            paper's scene, take the O(1)-per-slot pointer form, equal to the full
+            simulation bit for bit, float32 included (tested): the whole GA 1.6x faster
+            at 32 beats per device, 1.5x slower at 2 (its loops' overhead); other
             beats and scenes run the full simulation) or ``"full"`` (every plan simulated
             by the engine's beat program).
     """

@@ -50,8 +50,7 @@ class GAState(NamedTuple):
         best_fitness: () its fitness, s.
         generation: () int32 number of :func:`tell` calls so far.
         ranks: (P, N) int32 ``ranks_of`` of each row of ``population`` (the order
-            policy's priorities, and PMX's gene positions), or None (then computed
-            where needed).
+            policy's priorities, and PMX's gene positions), kept with the rows.
     """
 
     population: Any
@@ -59,7 +58,7 @@ class GAState(NamedTuple):
     best_member: Any
     best_fitness: Any
     generation: Any
-    ranks: Any = None
+    ranks: Any
 
 
 def _below(bits, n):
@@ -115,7 +114,7 @@ def ask(key, state: GAState, config: GASizes, ga_params: GAParams):
     bits = jax.random.bits(key, (n_child, 2 * ts + 9), jnp.uint32)
     winners = tournament(_below(bits[:, : 2 * ts], npop).reshape(n_child, 2, ts), fit)
     p1, p2 = pop[winners[:, 0]], pop[winners[:, 1]]
-    pos1 = None if state.ranks is None else state.ranks[winners[:, 0]]
+    pos1 = state.ranks[winners[:, 0]]
     cut = _below(bits[:, 2 * ts: 2 * ts + 6], n)
     u = _unit(bits[:, 2 * ts + 6:])
     rate = lambda r: jnp.asarray(r, u.dtype)
@@ -131,16 +130,11 @@ def ask(key, state: GAState, config: GASizes, ga_params: GAParams):
 def tell(population, fitness, state: GAState, ranks=None) -> GAState:
     """Take the evaluated population: sort it by fitness (NaN -> +inf, stable) and
     update the best member seen so far. ``ranks`` (P, N): ``ranks_of`` of each row of
-    ``population`` if the caller has them (kept, sorted alike); else they are computed
-    where the state carries ranks (its structure stays the same, so ``ask`` / ``tell``
-    can run in a ``lax.scan`` from :func:`init`)."""
+    ``population`` if the caller has them (sorted alike), else computed."""
     fitness = jnp.where(jnp.isnan(fitness), jnp.inf, fitness)
     order = jnp.argsort(fitness, stable=True)
     pop, fit = population[order], fitness[order]
-    if ranks is not None:
-        ranks = ranks[order]
-    elif state.ranks is not None:
-        ranks = inverse_rows(pop)
+    ranks = inverse_rows(pop) if ranks is None else ranks[order]
     better = fit[0] < state.best_fitness
     return GAState(
         population=pop,
