@@ -6,11 +6,19 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from deltasort_jax.engine.simulate import simulate_beat
 from deltasort_jax.model.layouts import random_beats
 from deltasort_jax.model.scene import Scene, make_params
-from deltasort_jax.runtime.parallel import batch_apply, chunk_ladder, chunk_plan, programs_compiled
+from deltasort_jax.runtime.parallel import (
+    batch_apply,
+    chunk_ladder,
+    chunk_plan,
+    concurrent_map,
+    concurrent_workers,
+    programs_compiled,
+)
 
 
 def _beat_time(items_xy, params):
@@ -81,3 +89,35 @@ def test_batch_apply__sequential_map_equals_the_unbatched_function():
     direct = np.array([float(one(x, params)) for x in lay])
     got = batch_apply(_beat_time, (lay,), (params,), chunk_size=4, vectorize=False, devices=1)
     np.testing.assert_array_equal(got, direct)
+
+
+def _square_sum(job):
+    """A job with its own compiled program per size (batch_apply of a jitted function)."""
+    n, scale = job
+    x = np.arange(n, dtype=np.float64) * scale
+    return float(batch_apply(lambda v: v * v, (x,), chunk_size=4, min_chunk=4).sum())
+
+
+def test_concurrent_map__equals_the_loop_in_order_and_raises_the_first_error(monkeypatch):
+    jobs = [(n, s) for n in (3, 5, 8) for s in (0.5, 2.0)]
+    seen = []
+    out = concurrent_map(_square_sum, jobs, workers=2, on_result=lambda i, r: seen.append((i, r)))
+    loop = [_square_sum(j) for j in jobs]
+    assert out == loop
+    assert seen == list(enumerate(loop))  # in the jobs' order, each once
+    assert concurrent_map(_square_sum, jobs, workers=1) == loop
+
+    def fails(job):
+        if job == 2:
+            raise RuntimeError("job 2 failed")
+        return job
+
+    with pytest.raises(RuntimeError, match="job 2 failed"):
+        concurrent_map(fails, range(5), workers=2)
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        concurrent_map(fails, range(2), workers=0)
+    monkeypatch.setenv("DELTASORT_JOBS", "1")
+    assert concurrent_workers() == 1
+    monkeypatch.setenv("DELTASORT_JOBS", "two")
+    with pytest.raises(ValueError, match="DELTASORT_JOBS must be an integer >= 1, got 'two'"):
+        concurrent_workers()

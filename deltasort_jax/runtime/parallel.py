@@ -26,6 +26,12 @@ example along the leading axis of ``batched``:
   callback sees each finished chunk (resumable writers) and an optional progress
   function the number of examples each chunk finished (progress bars).
 
+:func:`concurrent_map` runs independent jobs (a study's configurations, each with
+its own programs) in a few threads: XLA compiles a program on one core and releases
+Python's lock while it compiles and while it runs, so one job's compilation overlaps
+another's compilation or run. Results come back in the jobs' order and are those of
+running the jobs one after the other (every job is computed on its own).
+
 On a CPU the cores are exposed as host devices with ``deltasort --devices N`` (or
 :func:`set_host_devices` before JAX initialises its backend).
 """
@@ -33,7 +39,9 @@ On a CPU the cores are exposed as host devices with ``deltasort --devices N`` (o
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -43,6 +51,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import distributed
 
 _COMPILED: dict[Any, tuple[Callable, Mesh]] = {}
+_COMPILED_LOCK = threading.Lock()
 # XLA:CPU option of the fast-compile mode: LLVM's expensive passes are skipped. The
 # single-beat program compiles in ~1.8 s instead of ~3 s with the same run time and
 # the same values (measured on the 2-core CI machine)
@@ -94,7 +103,9 @@ def _shard_map(f: Callable, mesh: Mesh, in_specs, out_specs) -> Callable:
 
 def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize) -> tuple[Callable, Mesh]:
     key = (fn, n_devices, fast_compile, vectorize)
-    if key not in _COMPILED:
+    with _COMPILED_LOCK:  # concurrent_map's threads: one jitted function per key
+        if key in _COMPILED:
+            return _COMPILED[key]
         mesh = Mesh(np.array(get_devices(n_devices)), ("batch",))
         batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
         replicated = NamedSharding(mesh, PartitionSpec())
@@ -112,7 +123,62 @@ def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize) -> tu
         jitted = jax.jit(run, in_shardings=(batch_sharding, replicated), out_shardings=batch_sharding,
                          compiler_options=compiler_options(fast_compile))
         _COMPILED[key] = (jitted, mesh)
-    return _COMPILED[key]
+        return _COMPILED[key]
+
+
+def concurrent_workers() -> int:
+    """Threads of :func:`concurrent_map`: 1 in a run of several processes (their gathers
+    must come in the same order in every process), else ``DELTASORT_JOBS`` if set (an
+    integer >= 1; 1 runs the jobs one after the other), else 2 (one job compiles while
+    another compiles or runs)."""
+    if distributed.process_count() > 1:
+        return 1
+    raw = os.environ.get("DELTASORT_JOBS", "2")
+    try:
+        n = int(raw)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"DELTASORT_JOBS must be an integer >= 1, got {raw!r}")
+    return n
+
+
+def concurrent_map(fn: Callable, jobs: Iterable, *, workers: int | None = None,
+                   on_result: Callable[[int, Any], None] | None = None) -> list:
+    """``[fn(job) for job in jobs]``, computed by ``workers`` threads (default
+    :func:`concurrent_workers`).
+
+    Each job must be independent of the others (its own programs and inputs; JAX's
+    compiled programs and ``batch_apply`` are safe to call from several threads), so the
+    results are those of the loop. ``on_result(i, result)`` is called in this thread, in
+    the jobs' order, as soon as jobs ``0..i`` have finished (e.g. to write the finished
+    part of a study). The first exception is raised here once the running jobs end
+    (the jobs not yet started are cancelled).
+    """
+    jobs = list(jobs)
+    workers = concurrent_workers() if workers is None else workers
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers == 1 or len(jobs) <= 1:
+        out = []
+        for i, job in enumerate(jobs):
+            out.append(fn(job))
+            if on_result is not None:
+                on_result(i, out[-1])
+        return out
+    with ThreadPoolExecutor(max_workers=min(workers, len(jobs)), thread_name_prefix="deltasort") as pool:
+        futures = [pool.submit(fn, job) for job in jobs]
+        out = []
+        try:
+            for i, fut in enumerate(futures):
+                out.append(fut.result())
+                if on_result is not None:
+                    on_result(i, out[-1])
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    return out
 
 
 def batch_size_of(batched) -> int:

@@ -31,6 +31,7 @@ from ..model.scene import Scene, load_scene, make_params
 from ..planners.lookahead import DPConfig, RolloutConfig, line_decider
 from ..runtime.frontend import stream_layouts_for_seeds
 from ..runtime.line import make_line, run_line_batch, sorted_stream
+from ..runtime.parallel import concurrent_map
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import check_seed
 from . import stats
@@ -65,13 +66,21 @@ def runs(sc: Scene, *, seed: int, streams: int, beats: int, rates, names, speed:
     # one window buffer for every rate (the densest stream's), one chunk width: one program per policy
     length = sc.x_max_mm - sc.x_min_mm + sc.lookahead_mm
     need = max(window_items_needed(x, length) for lay in layouts.values() for x in sorted_stream(lay)[0][..., 0])
-    for rate in rates:
-        lay = layouts[rate]
-        for name in names:
-            policy, deciders = table[name]
-            cfg = make_line(sc, 1, scope="window", policy=policy, deciders=deciders)
-            res = run_line_batch(sc, cfg, lay, speed, chunk=chunk, min_chunk=chunk, min_items=need + 1)
+
+    def one(name):  # one program per policy, run at every rate; two policies at a time
+        policy, deciders = table[name]
+        cfg = make_line(sc, 1, scope="window", policy=policy, deciders=deciders)
+        out = {}
+        for rate in rates:
+            out[rate] = run_line_batch(sc, cfg, layouts[rate], speed, chunk=chunk, min_chunk=chunk,
+                                       min_items=need + 1)
             bar.update(1)
+        return out
+
+    done = dict(zip(names, concurrent_map(one, names), strict=True))
+    for rate in rates:
+        for name in names:
+            res = done[name][rate]
             picked = res["picked_per_robot"][:, 0]
             for i in range(streams):
                 t = float(res["total_time_s"][i])

@@ -36,7 +36,7 @@ from ..model.layouts import random_beats
 from ..model.scene import Scene, load_scene, make_params
 from ..planners import configure, get_planner, lookahead, resolve_params, single_beat_kernel
 from ..planners.ga import GAConfig
-from ..runtime.parallel import batch_apply
+from ..runtime.parallel import batch_apply, concurrent_map
 from ..runtime.sweeps import check_seed
 from .context import check_count, check_speeds
 from .sizes import SIZES, profile_for
@@ -71,10 +71,8 @@ def planner_methods(n: int, windows, others=("rollout", "beam")) -> dict[str, tu
     return out
 
 
-def plan_batch(name: str, config, layout, params, key, devices=None):
-    """Plan and replay single beats (K, N, 2) with a planner: (beat_time_s (K,), misses (K,),
-    wall s of the K beats, compilation excluded: one chunk is planned first). Fast-compile
-    programs (XLA:CPU's expensive LLVM passes off; same values)."""
+def _batch_runner(name: str, config, layout, params, key, devices=None):
+    """``(run, chunk)``: ``run(k)`` plans and replays the first k beats of ``layout``."""
     planner = get_planner(name)
     config = planner.resolve(config)
     dtype = np.asarray(params.belt_speed_mm_s).dtype
@@ -84,7 +82,22 @@ def plan_batch(name: str, config, layout, params, key, devices=None):
     fn, layout = single_beat_kernel(planner, config), np.asarray(layout, dtype)
     run = lambda k: batch_apply(fn, (keys[:k], layout[:k]), (params, pp), chunk_size=chunk,  # noqa: E731
                                 fast_compile=True, devices=devices)
-    jax.block_until_ready(run(min(chunk, layout.shape[0])))  # compiles the program outside the timing
+    return run, chunk
+
+
+def compile_batch(name: str, config, layout, params, key, devices=None) -> None:
+    """Compile :func:`plan_batch`'s program (and run its first chunk), so that its timing
+    excludes the compilation."""
+    run, chunk = _batch_runner(name, config, layout, params, key, devices)
+    jax.block_until_ready(run(min(chunk, layout.shape[0])))
+
+
+def plan_batch(name: str, config, layout, params, key, devices=None):
+    """Plan and replay single beats (K, N, 2) with a planner: (beat_time_s (K,), misses (K,),
+    wall s of the K beats, compilation excluded: one chunk is planned first). Fast-compile
+    programs (XLA:CPU's expensive LLVM passes off; same values)."""
+    compile_batch(name, config, layout, params, key, devices)  # a cache hit if compiled before
+    run, _ = _batch_runner(name, config, layout, params, key, devices)
     t0 = time.perf_counter()
     out = run(layout.shape[0])
     return np.asarray(out.beat_time_s, np.float64), np.asarray(out.misses), time.perf_counter() - t0
@@ -145,27 +158,43 @@ def run(out_dir, *, quick: bool = False, seed: int = 0, progress: bool = False, 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows, per_instance, walls = [], [], {}
+    # every instance set and method first; the programs are then compiled two at a time
+    # (concurrent_map: one compiles while another compiles or runs, a few minutes less of
+    # the reproduction) and the step policies computed, before the timed runs one by one
+    setups, jobs = {}, []
     for n in ns:
         sc = dropoff_scene(n, base)
         params = make_params(sc, "bottom_to_top", speed, dtype=np.float32)
-        k = counts[n]
-        layout = np.asarray(random_beats(jax.random.PRNGKey(seed + n), sc, k, dtype=np.float32))
-        key = jax.random.PRNGKey(seed)
+        layout = np.asarray(random_beats(jax.random.PRNGKey(seed + n), sc, counts[n], dtype=np.float32))
         # above 16 items one beat at a time: 2^n tables of several beats at once are slower
-        t_ex, m_ex, wall = plan_batch("exact", configure("exact", beat_batch=1 if n > 16 else 4), layout, params, key)
-        walls[f"exact n={n}"] = wall / k
-        results = {"exact": (t_ex, m_ex)}
-        for label in policies:
-            results[label] = _policy_batch(POLICIES[label], layout, params)
-        for label, (name, cfg) in planner_methods(n, windows, planners).items():
-            t, m, wall = plan_batch(name, cfg, layout, params, key)
-            results[label] = (t, m)
-            walls[f"{label} n={n}"] = wall / k
+        methods = {"exact": ("exact", configure("exact", beat_batch=1 if n > 16 else 4), layout)}
+        methods.update({label: (name, cfg, layout) for label, (name, cfg) in planner_methods(n, windows, planners).items()})
         if ga_instances and n in ga_ns:
-            kg = min(ga_instances, k)
-            t, m, wall = plan_batch("ga", ga_config, layout[:kg], params, key)
-            results["GA"] = (t, m)
-            walls[f"GA n={n}"] = wall / kg
+            methods["GA"] = ("ga", ga_config, layout[:min(ga_instances, counts[n])])
+        setups[n] = (params, layout, methods)
+        jobs += [(n, label, None) for label in methods] + [(n, label, POLICIES[label]) for label in policies]
+    key = jax.random.PRNGKey(seed)
+
+    def prepare(job):
+        n, label, policy = job
+        params, layout, methods = setups[n]
+        if policy is not None:
+            return _policy_batch(policy, layout, params)
+        name, cfg, lay = methods[label]
+        return compile_batch(name, cfg, lay, params, key)
+
+    prepared = dict(zip(jobs, concurrent_map(prepare, jobs), strict=True))
+    for n in ns:
+        params, layout, methods = setups[n]
+        results = {}
+        for label, (name, cfg, lay) in methods.items():
+            t, m, wall = plan_batch(name, cfg, lay, params, key)
+            results[label] = (t, m)
+            walls[f"{label} n={n}"] = wall / lay.shape[0]
+        t_ex, m_ex = results["exact"]
+        for label in policies:
+            results[label] = prepared[(n, label, POLICIES[label])]
+        results = {label: results[label] for label in ("exact", *policies, *(x for x in methods if x != "exact"))}
         for label, (t, m) in results.items():
             kk = t.shape[0]
             over = -np.asarray([ratio_gain(t_ex[:kk], t)[f] for f in ("gain", "lo", "hi")])

@@ -31,6 +31,7 @@ import pandas as pd
 from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.scene import Scene, load_scene
 from ..runtime.line import line_matching_speed, make_line, run_line_batch
+from ..runtime.parallel import concurrent_map
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import beats_for_seeds, check_seed
 from .sizes import SIZES, profile_for
@@ -69,34 +70,41 @@ def rule_config(sc: Scene, rule: str, k: int):
 
 def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, rules, iters: int, v1_bracket,
                     chunk: int, bar, out_csv: Path | None = None) -> pd.DataFrame:
-    """Part 1 (and part 3's data at another density): one row per (K, rule, stream)."""
+    """Part 1 (and part 3's data at another density): one row per (K, rule, stream).
+
+    The single robot's configurations run first (the others' brackets scale with its
+    median), then every other configuration; each is independent of the others, so they
+    run two at a time (:func:`deltasort_jax.runtime.parallel.concurrent_map`: one
+    compiles while the other runs), with the values of a loop over them."""
     layouts = beats_for_seeds(np.arange(seed, seed + streams), sc, beats, True, np.float32)
-    rows = []
-    v1 = None
-    for k in robots:
-        for rule in rules:
-            if k == 1 and rule not in ("beat", "free"):
-                continue
-            cfg = rule_config(sc, rule, k)
-            if k == 1:
-                lo, hi = v1_bracket
-            else:
-                lo, hi = 0.4 * k * v1, 1.3 * k * v1
-            # one program per configuration: fixed chunk width, and the buffer of the densest streams
-            v = line_matching_speed(sc, cfg, lambda _v: layouts, streams, lo, hi, iters, chunk=chunk,
-                                    progress=bar.update, min_chunk=chunk,
-                                    min_items=MIN_WINDOW_ITEMS)["matching_speed_mm_s"]
-            if k == 1 and rule == "free":
-                v1 = float(np.nanmedian(v))
-            # a stream that loses an item already at lo counts as lo (an upper bound), flagged
-            rows += [{"robots": k, "rule": rule, "stream": seed + i,
-                      "matching_speed_mm_s": float(v[i]) if np.isfinite(v[i]) else lo,
-                      "status": "below_bracket" if not np.isfinite(v[i]) else ("above_bracket" if v[i] >= hi else "ok")}
-                     for i in range(streams)]
-            if out_csv is not None:  # finished configurations are kept if the study is interrupted
-                atomic_write_csv(out_csv, pd.DataFrame(rows), float_format="%.6g")
-        if v1 is None:
-            raise ValueError("the line study needs the single robot (robots must start with 1)")
+    if 1 not in robots:
+        raise ValueError("the line study needs the single robot (robots must start with 1)")
+    rows: list[dict] = []
+
+    def one(job):
+        k, rule, lo, hi = job
+        # one program per configuration: fixed chunk width, and the buffer of the densest streams
+        v = line_matching_speed(sc, rule_config(sc, rule, k), lambda _v: layouts, streams, lo, hi, iters,
+                                chunk=chunk, progress=bar.update, min_chunk=chunk,
+                                min_items=MIN_WINDOW_ITEMS)["matching_speed_mm_s"]
+        # a stream that loses an item already at lo counts as lo (an upper bound), flagged
+        return v, [{"robots": k, "rule": rule, "stream": seed + i,
+                 "matching_speed_mm_s": float(v[i]) if np.isfinite(v[i]) else lo,
+                 "status": "below_bracket" if not np.isfinite(v[i]) else ("above_bracket" if v[i] >= hi else "ok")}
+                for i in range(streams)]
+
+    def keep(_i, result):
+        rows.extend(result[1])
+        if out_csv is not None:  # finished configurations are kept if the study is interrupted
+            atomic_write_csv(out_csv, pd.DataFrame(rows), float_format="%.6g")
+
+    single = [(1, rule, *v1_bracket) for rule in rules if rule in ("beat", "free")]
+    done = concurrent_map(one, single, on_result=keep)
+    if "free" not in [job[1] for job in single]:
+        raise ValueError("the line study needs the single robot under the rule 'free' (its median sets the brackets)")
+    v1 = float(np.nanmedian(done[[job[1] for job in single].index("free")][0]))
+    concurrent_map(one, [(k, rule, 0.4 * k * v1, 1.3 * k * v1) for k in robots if k != 1 for rule in rules],
+                   on_result=keep)
     return pd.DataFrame(rows)
 
 
@@ -104,23 +112,25 @@ def overload(sc: Scene, ms: pd.DataFrame, *, seed: int, streams: int, beats: int
     """Part 2: every rule at 1.1x the best rule's median matching speed, per K."""
     layouts = beats_for_seeds(np.arange(seed, seed + streams), sc, beats, True, np.float32)
     med = ms.groupby(["robots", "rule"])["matching_speed_mm_s"].median()
-    rows = []
-    for k in sorted(ms.robots.unique()):
-        speed = OVERLOAD * float(med.loc[k].max())
-        for rule in med.loc[k].index:
-            cfg = rule_config(sc, rule, int(k))
-            res = run_line_batch(sc, cfg, layouts, speed, chunk=chunk, min_chunk=chunk, min_items=MIN_WINDOW_ITEMS)
-            bar.update(1)
-            items = float(res["items"].sum())
-            util = np.nanmean(res["utilisation"], axis=0)
-            picked = res["picked_per_robot"].sum(axis=0)
-            row = {"robots": int(k), "rule": rule, "speed_mm_s": speed, "items": int(items),
-                   "loss_rate": float(res["missed"].sum() / items), "lost_passed": int(res["missed"].sum())}
-            for r in range(int(k)):
-                row[f"utilisation_r{r}"] = float(util[r])
-                row[f"share_r{r}"] = float(picked[r] / max(picked.sum(), 1))
-            rows.append(row)
-    return pd.DataFrame(rows)
+    jobs = [(int(k), rule, OVERLOAD * float(med.loc[k].max())) for k in sorted(ms.robots.unique())
+            for rule in med.loc[k].index]
+
+    def one(job):
+        k, rule, speed = job
+        res = run_line_batch(sc, rule_config(sc, rule, k), layouts, speed, chunk=chunk, min_chunk=chunk,
+                             min_items=MIN_WINDOW_ITEMS)
+        bar.update(1)
+        items = float(res["items"].sum())
+        util = np.nanmean(res["utilisation"], axis=0)
+        picked = res["picked_per_robot"].sum(axis=0)
+        row = {"robots": k, "rule": rule, "speed_mm_s": speed, "items": int(items),
+               "loss_rate": float(res["missed"].sum() / items), "lost_passed": int(res["missed"].sum())}
+        for r in range(k):
+            row[f"utilisation_r{r}"] = float(util[r])
+            row[f"share_r{r}"] = float(picked[r] / max(picked.sum(), 1))
+        return row
+
+    return pd.DataFrame(concurrent_map(one, jobs))
 
 
 def robots_needed(ms: pd.DataFrame, speeds) -> pd.DataFrame:

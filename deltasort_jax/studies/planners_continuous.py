@@ -24,6 +24,7 @@ from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.scene import Scene, load_scene
 from ..planners.lookahead import DPConfig, RolloutConfig, line_decider
 from ..runtime.line import line_matching_speed, make_line
+from ..runtime.parallel import concurrent_map
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import beats_for_seeds, check_seed
 from . import stats
@@ -61,15 +62,20 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
     rows = []
     speeds = {}
     with progress_bar(len(names) * (size["iters"] + 2), "planners continuous", progress) as bar:
-        for name in names:
+        def one(name):  # one program per method; two methods at a time (one compiles while one runs)
             scope, policy, deciders = table[name]
             cfg = make_line(sc, 1, scope=scope, policy=policy, deciders=deciders)
-            v = line_matching_speed(sc, cfg, lambda _v: lay, lay.shape[0], float(lo), float(hi), size["iters"],
-                                    chunk=size["chunk"], progress=bar.update,
-                                    min_chunk=size["chunk"])["matching_speed_mm_s"]
-            speeds[name] = v
-            rows += [{"method": name, "stream": seed + i, "matching_speed_mm_s": float(v[i])} for i in range(v.size)]
+            return line_matching_speed(sc, cfg, lambda _v: lay, lay.shape[0], float(lo), float(hi), size["iters"],
+                                       chunk=size["chunk"], progress=bar.update,
+                                       min_chunk=size["chunk"])["matching_speed_mm_s"]
+
+        def keep(i, v):  # the finished methods are kept if the study is interrupted
+            speeds[names[i]] = v
+            rows.extend({"method": names[i], "stream": seed + j, "matching_speed_mm_s": float(v[j])}
+                        for j in range(v.size))
             atomic_write_csv(out / "planners_continuous.csv", pd.DataFrame(rows), float_format="%.6g")
+
+        concurrent_map(one, names, on_result=keep)
     res = {}
     ref = speeds.get(REFERENCE)
     for name, v in speeds.items():

@@ -24,9 +24,10 @@ from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.layouts import random_beats
 from ..model.scene import ORDERS, Scene, make_params
 from ..planners import configure
+from ..runtime.parallel import concurrent_map
 from ..runtime.sweeps import check_seed
 from .context import check_count, check_speeds
-from .han_oneshot import plan_batch
+from .han_oneshot import compile_batch, plan_batch
 from .sizes import SIZES, profile_for
 from .stats import ratio_gain
 
@@ -81,6 +82,9 @@ def run(out_dir, *, quick: bool = False, seed: int = 0, progress: bool = False, 
     out_dir.mkdir(parents=True, exist_ok=True)
     layout = np.asarray(random_beats(jax.random.PRNGKey(seed), scene, beats, dtype=np.float32))
     rows = []
+    # the planners' programs (one each, for every order) compiled two at a time before the timed runs
+    params0 = make_params(scene, orders[0], speed, dtype=np.float32)
+    concurrent_map(lambda item: compile_batch(*item[1], layout, params0, jax.random.PRNGKey(seed)), runs.items())
     for order in orders:
         params = make_params(scene, order, speed, dtype=np.float32)
         res = {}

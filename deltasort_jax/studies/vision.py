@@ -32,6 +32,7 @@ from ..engine.vision import effective_trigger_mm, view_length_mm, vision_sizes
 from ..files import atomic_write_csv, atomic_write_text, json_text
 from ..model.scene import ORDERS, Scene, load_scene
 from ..runtime.frontend import filter_design, simulate_design_streams, vision_rows
+from ..runtime.parallel import concurrent_map
 from ..runtime.progress import progress_bar
 from ..runtime.sweeps import Design, check_seed
 from . import stats
@@ -70,15 +71,19 @@ def _roomy_sizes(scene: Scene, n: int):
 def filter_quality(scene: Scene, *, seed: int, seeds: int, beats: int, triggers, sigmas, speed: float,
                    chunk: int, cache_dir=None, progress: bool = False) -> pd.DataFrame:
     """Part 1: one row per (trigger spacing, noise), pooled over ``seeds`` streams."""
-    rows = []
-    for trig in triggers:
+    s_idx, v_idx = np.meshgrid(np.arange(seeds), np.arange(len(sigmas)), indexing="ij")
+    design = Design(seed + s_idx.ravel(), speed, 0, scene.lambda_)
+
+    def one(trig):  # one program per spacing; two spacings at a time (one compiles while one runs)
         sc = scene.replace(camera_trigger_mm=float(trig))
         sizes = _roomy_sizes(sc, scene.items_per_beat * beats)
-        s_idx, v_idx = np.meshgrid(np.arange(seeds), np.arange(len(sigmas)), indexing="ij")
-        design = Design(seed + s_idx.ravel(), speed, 0, scene.lambda_)
         vp = vision_rows(sc, len(design), detect_sigma_mm=np.asarray(sigmas, np.float64)[v_idx.ravel()])
-        res = filter_design(f"vision-filter-{trig:g}", sc, beats, design, spec=NON_OVERLAPPING, vp_rows=vp,
-                            sizes=sizes, chunk_size=chunk, cache_dir=cache_dir, progress=progress)
+        return sc, sizes, filter_design(f"vision-filter-{trig:g}", sc, beats, design, spec=NON_OVERLAPPING,
+                                        vp_rows=vp, sizes=sizes, chunk_size=chunk, cache_dir=cache_dir,
+                                        progress=progress)
+
+    rows = []
+    for trig, (sc, sizes, res) in zip(triggers, concurrent_map(one, triggers), strict=True):
         for j, sigma in enumerate(sigmas):
             sel = v_idx.ravel() == j
             part = {k: v[sel] for k, v in res.items()}
@@ -107,14 +112,19 @@ def tolerance_scan(scene: Scene, *, seed: int, seeds: int, beats: int, tols, sig
     rows = []
     # one window for the whole scan (it depends on the largest tolerance): one program
     sizes = _roomy_sizes(scene.replace(filter_tol_mm=float(max(tols))), scene.items_per_beat * beats)
-    for label, spec in (("non_overlapping", NON_OVERLAPPING), ("paper", StreamSpec())):
-        s_idx, g_idx, t_idx = np.meshgrid(np.arange(seeds), np.arange(len(sigmas)), np.arange(len(tols)),
-                                          indexing="ij")
-        design = Design(seed + s_idx.ravel(), speed, 0, scene.lambda_)
-        vp = vision_rows(scene, len(design), detect_sigma_mm=np.asarray(sigmas, np.float64)[g_idx.ravel()],
-                         filter_tol_mm=np.asarray(tols, np.float64)[t_idx.ravel()])
-        res = filter_design(f"vision-tol-{label}", scene, beats, design, spec=spec, vp_rows=vp, sizes=sizes,
-                            chunk_size=chunk, cache_dir=cache_dir, progress=progress)
+    s_idx, g_idx, t_idx = np.meshgrid(np.arange(seeds), np.arange(len(sigmas)), np.arange(len(tols)),
+                                      indexing="ij")
+    design = Design(seed + s_idx.ravel(), speed, 0, scene.lambda_)
+    vp = vision_rows(scene, len(design), detect_sigma_mm=np.asarray(sigmas, np.float64)[g_idx.ravel()],
+                     filter_tol_mm=np.asarray(tols, np.float64)[t_idx.ravel()])
+    kinds = (("non_overlapping", NON_OVERLAPPING), ("paper", StreamSpec()))
+
+    def one(kind):
+        label, spec = kind
+        return filter_design(f"vision-tol-{label}", scene, beats, design, spec=spec, vp_rows=vp, sizes=sizes,
+                             chunk_size=chunk, cache_dir=cache_dir, progress=progress)
+
+    for (label, _spec), res in zip(kinds, concurrent_map(one, kinds), strict=True):
         for g, sigma in enumerate(sigmas):
             for t, tol in enumerate(tols):
                 sel = (g_idx.ravel() == g) & (t_idx.ravel() == t)
@@ -151,28 +161,32 @@ def matching_speeds(scene: Scene, *, seed: int, seeds: int, beats: int, iters: i
     setups = {k: v for k, v in setups.items() if k in sensings}
     rows = []
     bar = progress_bar(len(strategies) * len(setups) * (iters + 2), "vision matching speed", progress)
-    for name in strategies:
+    def one(job):  # one (policy, sensing) after the other in a job; two jobs at a time
+        name, sensing = job
         policy = POLICIES[name]
-        for sensing, (sc, vision) in setups.items():
-            def run(speeds, sc=sc, vision=vision, policy=policy, sensing=sensing):
-                design = Design(seed_arr, np.asarray(speeds, np.float64), ORDERS.index("bottom_to_top"), sc.lambda_)
-                res = simulate_design_streams(f"vision-match-{policy}-{sensing}", sc, policy, "continuous", beats,
-                                              design, spec=NON_OVERLAPPING, vision=vision, chunk_size=chunk,
-                                              cache_dir=cache_dir)
-                bar.update(1)
-                return res["missed_items"] == 0
-            ok_lo, ok_hi = run(np.full(seeds, lo)), run(np.full(seeds, hi))
-            low, high = np.full(seeds, float(lo)), np.full(seeds, float(hi))
-            for _ in range(iters):
-                mid = 0.5 * (low + high)
-                ok = run(mid)
-                low, high = np.where(ok, mid, low), np.where(ok, high, mid)
-            speed = np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
-            status = np.where(~ok_lo, "below_bracket", np.where(ok_hi, "above_bracket", "ok"))
-            for i in range(seeds):
-                rows.append({"strategy": name, "policy": policy, "sensing": sensing, "seed": int(seed_arr[i]),
-                             "beats": beats, "matching_speed_mm_s": float(speed[i]), "status": str(status[i]),
-                             "tolerance_mm_s": (hi - lo) / 2**iters})
+        sc, vision = setups[sensing]
+
+        def run(speeds):
+            design = Design(seed_arr, np.asarray(speeds, np.float64), ORDERS.index("bottom_to_top"), sc.lambda_)
+            res = simulate_design_streams(f"vision-match-{policy}-{sensing}", sc, policy, "continuous", beats,
+                                          design, spec=NON_OVERLAPPING, vision=vision, chunk_size=chunk,
+                                          cache_dir=cache_dir)
+            bar.update(1)
+            return res["missed_items"] == 0
+        ok_lo, ok_hi = run(np.full(seeds, lo)), run(np.full(seeds, hi))
+        low, high = np.full(seeds, float(lo)), np.full(seeds, float(hi))
+        for _ in range(iters):
+            mid = 0.5 * (low + high)
+            ok = run(mid)
+            low, high = np.where(ok, mid, low), np.where(ok, high, mid)
+        speed = np.where(~ok_lo, np.nan, np.where(ok_hi, hi, low))
+        status = np.where(~ok_lo, "below_bracket", np.where(ok_hi, "above_bracket", "ok"))
+        return [{"strategy": name, "policy": policy, "sensing": sensing, "seed": int(seed_arr[i]),
+                 "beats": beats, "matching_speed_mm_s": float(speed[i]), "status": str(status[i]),
+                 "tolerance_mm_s": (hi - lo) / 2**iters} for i in range(seeds)]
+
+    for part in concurrent_map(one, [(name, sensing) for name in strategies for sensing in setups]):
+        rows += part
     bar.close()
     return pd.DataFrame(rows, columns=["strategy", "policy", "sensing", "seed", "beats", "matching_speed_mm_s",
                                        "status", "tolerance_mm_s"])
