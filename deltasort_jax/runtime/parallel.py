@@ -152,8 +152,9 @@ def concurrent_map(fn: Callable, jobs: Iterable, *, workers: int | None = None,
     compiled programs and ``batch_apply`` are safe to call from several threads), so the
     results are those of the loop. ``on_result(i, result)`` is called in this thread, in
     the jobs' order, as soon as jobs ``0..i`` have finished (e.g. to write the finished
-    part of a study). The first exception is raised here once the running jobs end
-    (the jobs not yet started are cancelled).
+    part of a study). The first exception (or Ctrl-C) is raised here once the running
+    jobs end (the jobs not yet started are cancelled), so an interrupted study stops
+    after at most one more job per thread.
     """
     jobs = list(jobs)
     workers = concurrent_workers() if workers is None else workers
