@@ -91,11 +91,15 @@ def test_batch_apply__sequential_map_equals_the_unbatched_function():
     np.testing.assert_array_equal(got, direct)
 
 
+def _square(v):
+    return v * v
+
+
 def _square_sum(job):
-    """A job with its own compiled program per size (batch_apply of a jitted function)."""
+    """A job with a compiled program per chunk width (batch_apply of one function)."""
     n, scale = job
     x = np.arange(n, dtype=np.float64) * scale
-    return float(batch_apply(lambda v: v * v, (x,), chunk_size=4, min_chunk=4).sum())
+    return float(batch_apply(_square, (x,), chunk_size=4).sum())
 
 
 def test_concurrent_map__equals_the_loop_in_order_and_raises_the_first_error(monkeypatch):
@@ -121,3 +125,12 @@ def test_concurrent_map__equals_the_loop_in_order_and_raises_the_first_error(mon
     monkeypatch.setenv("DELTASORT_JOBS", "two")
     with pytest.raises(ValueError, match="DELTASORT_JOBS must be an integer >= 1, got 'two'"):
         concurrent_workers()
+
+
+def test_cli__a_bad_deltasort_jobs_is_an_error_before_anything_runs(monkeypatch, capsys):
+    from deltasort_jax.cli.main import main
+
+    monkeypatch.setenv("DELTASORT_JOBS", "0")
+    assert main(["scene"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "deltasort: error: DELTASORT_JOBS must be an integer >= 1, got '0'"

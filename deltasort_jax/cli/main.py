@@ -24,7 +24,7 @@ import sys
 import traceback
 
 from ..runtime import distributed
-from ..runtime.parallel import set_host_devices
+from ..runtime.parallel import concurrent_workers, set_host_devices
 from . import analysis, animate, core, experiments, frontend, kinematics, line
 from .plugins import load_plugin
 
@@ -108,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         # every multi-process option is checked before JAX starts anything
         spec = distributed.cluster_spec(known.coordinator, known.num_processes, known.process_id,
                                         known.distributed)
+        concurrent_workers()  # DELTASORT_JOBS, checked before anything runs
         set_host_devices(devices)
         if distributed.initialize(spec) and not distributed.is_writer():
             _quiet()

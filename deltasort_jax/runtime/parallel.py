@@ -42,6 +42,7 @@ import os
 import threading
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from typing import Any
 
 import jax
@@ -127,20 +128,16 @@ def _compiled(fn: Callable, n_devices: int, fast_compile: bool, vectorize) -> tu
 
 
 def concurrent_workers() -> int:
-    """Threads of :func:`concurrent_map`: 1 in a run of several processes (their gathers
-    must come in the same order in every process), else ``DELTASORT_JOBS`` if set (an
-    integer >= 1; 1 runs the jobs one after the other), else 2 (one job compiles while
-    another compiles or runs)."""
-    if distributed.process_count() > 1:
-        return 1
+    """Threads of :func:`concurrent_map`: ``DELTASORT_JOBS`` if set (an integer >= 1; 1
+    runs the jobs one after the other), else 2 (one job compiles while another compiles
+    or runs); always 1 in a run of several processes (their gathers must come in the
+    same order in every process). The CLI calls it at start, so a bad value is an error
+    before anything runs."""
     raw = os.environ.get("DELTASORT_JOBS", "2")
-    try:
-        n = int(raw)
-    except ValueError:
-        n = 0
+    n = int(raw) if raw.strip().isdigit() else 0
     if n < 1:
         raise ValueError(f"DELTASORT_JOBS must be an integer >= 1, got {raw!r}")
-    return n
+    return 1 if distributed.process_count() > 1 else n
 
 
 def concurrent_map(fn: Callable, jobs: Iterable, *, workers: int | None = None,
@@ -160,25 +157,20 @@ def concurrent_map(fn: Callable, jobs: Iterable, *, workers: int | None = None,
     workers = concurrent_workers() if workers is None else workers
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    if workers == 1 or len(jobs) <= 1:
+    with ExitStack() as stack:
+        if workers == 1 or len(jobs) <= 1:  # the loop itself, in this thread
+            results = (fn(job) for job in jobs)
+        else:
+            pool = stack.enter_context(ThreadPoolExecutor(max_workers=min(workers, len(jobs)),
+                                                          thread_name_prefix="deltasort"))
+            futures = [pool.submit(fn, job) for job in jobs]
+            stack.callback(lambda: [fut.cancel() for fut in futures])  # on an error: the jobs not started
+            results = (fut.result() for fut in futures)
         out = []
-        for i, job in enumerate(jobs):
-            out.append(fn(job))
+        for i, result in enumerate(results):
+            out.append(result)
             if on_result is not None:
-                on_result(i, out[-1])
-        return out
-    with ThreadPoolExecutor(max_workers=min(workers, len(jobs)), thread_name_prefix="deltasort") as pool:
-        futures = [pool.submit(fn, job) for job in jobs]
-        out = []
-        try:
-            for i, fut in enumerate(futures):
-                out.append(fut.result())
-                if on_result is not None:
-                    on_result(i, out[-1])
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+                on_result(i, result)
     return out
 
 

@@ -17,6 +17,7 @@ import pandas as pd
 from ..files import atomic_write_csv
 from ..model.scene import Scene
 from ..runtime.sweeps import is_writer
+from .sizes import CHUNKS
 
 
 @dataclasses.dataclass
@@ -47,9 +48,9 @@ class Context:
     cache_dir: Path | None = None
     progress: bool = True
     devices: int | None = None
-    chunk_single: int = 2048
-    chunk_continuous: int = 200  # = the default stream count: no padded runs
-    chunk_ga: int = 64
+    chunk_single: int = CHUNKS["full"]["chunk_single"]
+    chunk_continuous: int = CHUNKS["full"]["chunk_continuous"]  # = the default stream count: no padded runs
+    chunk_ga: int = CHUNKS["full"]["chunk_ga"]
     dtype: Any = np.float32
     stream: Any = None
     vision: bool = False

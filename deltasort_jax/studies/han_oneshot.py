@@ -86,18 +86,20 @@ def _batch_runner(name: str, config, layout, params, key, devices=None):
 
 
 def compile_batch(name: str, config, layout, params, key, devices=None) -> None:
-    """Compile :func:`plan_batch`'s program (and run its first chunk), so that its timing
-    excludes the compilation."""
+    """Compile :func:`plan_batch`'s program and run its first chunk (what ``plan_batch``
+    does before its timing unless told ``compiled=True``)."""
     run, chunk = _batch_runner(name, config, layout, params, key, devices)
     jax.block_until_ready(run(min(chunk, layout.shape[0])))
 
 
-def plan_batch(name: str, config, layout, params, key, devices=None):
+def plan_batch(name: str, config, layout, params, key, devices=None, compiled: bool = False):
     """Plan and replay single beats (K, N, 2) with a planner: (beat_time_s (K,), misses (K,),
-    wall s of the K beats, compilation excluded: one chunk is planned first). Fast-compile
-    programs (XLA:CPU's expensive LLVM passes off; same values)."""
-    compile_batch(name, config, layout, params, key, devices)  # a cache hit if compiled before
-    run, _ = _batch_runner(name, config, layout, params, key, devices)
+    wall s of the K beats, compilation excluded: one chunk is planned first, unless
+    ``compiled`` says :func:`compile_batch` has run). Fast-compile programs (XLA:CPU's
+    expensive LLVM passes off; same values)."""
+    run, chunk = _batch_runner(name, config, layout, params, key, devices)
+    if not compiled:
+        jax.block_until_ready(run(min(chunk, layout.shape[0])))
     t0 = time.perf_counter()
     out = run(layout.shape[0])
     return np.asarray(out.beat_time_s, np.float64), np.asarray(out.misses), time.perf_counter() - t0
@@ -188,7 +190,7 @@ def run(out_dir, *, quick: bool = False, seed: int = 0, progress: bool = False, 
         params, layout, methods = setups[n]
         results = {}
         for label, (name, cfg, lay) in methods.items():
-            t, m, wall = plan_batch(name, cfg, lay, params, key)
+            t, m, wall = plan_batch(name, cfg, lay, params, key, compiled=True)
             results[label] = (t, m)
             walls[f"{label} n={n}"] = wall / lay.shape[0]
         t_ex, m_ex = results["exact"]

@@ -89,9 +89,9 @@ def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, r
                                 min_items=MIN_WINDOW_ITEMS)["matching_speed_mm_s"]
         # a stream that loses an item already at lo counts as lo (an upper bound), flagged
         return v, [{"robots": k, "rule": rule, "stream": seed + i,
-                 "matching_speed_mm_s": float(v[i]) if np.isfinite(v[i]) else lo,
-                 "status": "below_bracket" if not np.isfinite(v[i]) else ("above_bracket" if v[i] >= hi else "ok")}
-                for i in range(streams)]
+                    "matching_speed_mm_s": float(v[i]) if np.isfinite(v[i]) else lo,
+                    "status": "below_bracket" if not np.isfinite(v[i]) else ("above_bracket" if v[i] >= hi else "ok")}
+                   for i in range(streams)]
 
     def keep(_i, result):
         rows.extend(result[1])
@@ -99,10 +99,10 @@ def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, r
             atomic_write_csv(out_csv, pd.DataFrame(rows), float_format="%.6g")
 
     single = [(1, rule, *v1_bracket) for rule in rules if rule in ("beat", "free")]
-    done = concurrent_map(one, single, on_result=keep)
-    if "free" not in [job[1] for job in single]:
+    if "free" not in rules:
         raise ValueError("the line study needs the single robot under the rule 'free' (its median sets the brackets)")
-    v1 = float(np.nanmedian(done[[job[1] for job in single].index("free")][0]))
+    done = dict(zip((job[1] for job in single), concurrent_map(one, single, on_result=keep), strict=True))
+    v1 = float(np.nanmedian(done["free"][0]))
     concurrent_map(one, [(k, rule, 0.4 * k * v1, 1.3 * k * v1) for k in robots if k != 1 for rule in rules],
                    on_result=keep)
     return pd.DataFrame(rows)

@@ -92,7 +92,7 @@ def run(out_dir, *, quick: bool = False, seed: int = 0, progress: bool = False, 
             r = simulate_run_jit(layout, params, policy=POLICIES[label])
             res[label] = (np.asarray(r.beat_time_s, np.float64), np.asarray(r.misses), float("nan"))
         for label, (name, cfg) in runs.items():
-            t, m, wall = plan_batch(name, cfg, layout, params, jax.random.PRNGKey(seed))
+            t, m, wall = plan_batch(name, cfg, layout, params, jax.random.PRNGKey(seed), compiled=True)
             res[label] = (t, m, wall / beats)
         fs = res["FS"][0]
         for label, (t, m, wall) in res.items():
