@@ -31,7 +31,7 @@ from ..studies.bench_vision import DEFAULT_STREAMS, bench_vision
 from .args import add_stream_args, add_vision_arg, stream_spec
 
 # command-line options that set fields of a planner's config (where the planner has them)
-PLANNER_OPTIONS = ("pop_size", "generations", "window", "base", "width", "horizon", "beam")
+PLANNER_OPTIONS = ("pop_size", "generations", "window", "tail", "tail_horizon", "base", "width", "horizon", "beam")
 
 
 def sim_runners() -> tuple[str, ...]:
@@ -270,6 +270,11 @@ def register(sub) -> None:
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
     p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
+    p.add_argument("--tail", type=int, default=None,
+                   help="dp: DP layers (the most items, then one and two fewer, ...) whose best set is completed "
+                        "by the base policy to choose the first pick (default 3; 0: the window's DP alone)")
+    p.add_argument("--tail-horizon", type=int, default=None,
+                   help="dp: base-policy picks simulated after the window in each completion (default 9)")
     p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
     p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
     p.add_argument("--horizon", type=int, default=None,

@@ -146,6 +146,11 @@ def register(sub) -> None:
     p.add_argument("--policy", default=None,
                    help="every robot's policy (default: the scene's [[robots]] or greedy), or a look-ahead planner (dp, rollout, beam; window scope)")
     p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
+    p.add_argument("--tail", type=int, default=None,
+                   help="dp: DP layers (the most items, then one and two fewer, ...) whose best set is completed "
+                        "by the base policy to choose the first pick (default 3; 0: the window's DP alone)")
+    p.add_argument("--tail-horizon", type=int, default=None,
+                   help="dp: base-policy picks simulated after the window in each completion (default 9)")
     p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
     p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
     p.add_argument("--horizon", type=int, default=None,

@@ -100,23 +100,34 @@ class ExactConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DPConfig:
-    """``dp``: at each decision the exact DP over the next ``window`` items ranked by ``base``.
+    """``dp``: at each decision the exact DP over the next ``window`` items ranked by ``base``,
+    its first pick chosen by completing the best sets of its last ``tail`` layers.
 
     Attributes:
         window: W, items per DP (1..20; 2^W states per decision).
         base: the policy that ranks the items into the window (``fs``: the most
-            downstream first, Han et al.'s FIFO start).
+            downstream first, Han et al.'s FIFO start) and completes the layers' sets.
+        tail: L, DP layers compared (0..20, at most W used): the best set of the most items the window
+            allows, of one fewer, ..., each followed by ``base`` (:mod:`.dp`); 0 or 1: the
+            window's DP alone (the best set of the most items).
+        tail_horizon: base-policy picks simulated after the window in each completion
+            (1..1000; the completions end at the same slot, ``W + tail_horizon`` after the
+            decision's, or at the beat's end).
         lookahead_mm, beat_batch, unroll: as :class:`ExactConfig`.
     """
 
     window: int = 9
     base: str = "fs"
+    tail: int = 3
+    tail_horizon: int = 9
     lookahead_mm: float = 0.0
     beat_batch: int = 32
     unroll: int = 1
 
     def __post_init__(self) -> None:
         _int_in("window", self.window, 1, MAX_WINDOW)
+        _int_in("tail", self.tail, 0, MAX_WINDOW)
+        _int_in("tail_horizon", self.tail_horizon, 1, 1000)
         _check_base(self.base)
         _check_common(self)
 

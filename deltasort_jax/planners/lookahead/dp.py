@@ -2,21 +2,42 @@
 
 At each decision the ``window`` pending items the planner sees (``lookahead_mm``) that
 rank first by the ``base`` policy (``fs``: the most downstream first, Han's FIFO start)
-form a window; the subset DP of :mod:`.exact` over it (most items picked, then the
-earliest finish) names the first pick, which is committed; the next decision plans
-again. Only the current candidates may be the first pick. A window that covers every
-remaining item is the exact DP from the current state, so ``dp`` with ``window >=
-items_per_beat`` plans single beats as well as ``exact`` (the same optimum; tested).
-Cost per decision: ``W 2^(W-1)`` DP steps (W = 9: 2304).
+form a window, and the subset DP of :mod:`.exact` runs over it. Only the current
+candidates may be the first pick; it is committed, and the next decision plans again.
+
+**Which first pick** (``tail`` = L). The DP gives, per layer k, the best set of k window
+items (the earliest ``V``) and its first pick. The window's own answer is the layer of
+the most items (then the earliest finish). Alone it is short-sighted where items must be
+lost anyway: it keeps an expensive downstream item because the window can still save it,
+and an item outside the window is lost later instead, or saved at a higher cost. So the
+best sets of the layers ``count, count - 1, ..., count - L + 1`` are each completed with
+the engine's step by ``base`` over every item left (the window's others included) for
+``tail_horizon`` picks after the window (all completions end at the same slot, or at the
+beat's end), scored lexicographically (items lost, then the end), and the first pick of
+the best is committed; a smaller set must be better by more than 1e-6 relative (ties and
+float near-ties keep the layer of the most items). ``tail`` <= 1 is the window's DP alone.
+Measured on the ``han_oneshot`` instances (150 mm/s, W = 9; README): the optimum found on
+99 / 77 / 38 % of the instances at n = 12 / 16 / 20 with L = 3, against 85 / 29 / 15 %
+with the DP alone. A window that covers every remaining item is the exact DP from the
+current state (its layer of the most items is the optimum, which no completion beats by
+more than the margin), so ``dp`` with ``window >= items_per_beat`` plans single beats as
+well as ``exact`` (the same optimum; tested).
+
+Cost per decision: ``W 2^(W-1)`` DP steps (W = 9: 2304) and L completions of at most
+``W + tail_horizon`` engine steps.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from ...engine.simulate import first_argmin
 from .common import base_cost, check_items, plan_beat_with, ranked, slot_at, visible
 from .exact import subset_dp
+from .rollout import lexicographic_best, simulate_base
+
+_NEAR_TIE = 1e-6  # a smaller set's completion must end this much earlier (relative) to win
 
 
 def decide(carry, beat, t, cand, done, *, params, static, planner_params, wait):
@@ -31,7 +52,40 @@ def decide(carry, beat, t, cand, done, *, params, static, planner_params, wait):
     dp = subset_dp(beat.x0[idx], beat.y0[idx], beat.entry_t[idx], act, cand[idx], t, carry.robot_xy, slots,
                    params, wait)
     fallback, _ = first_argmin(jnp.where(cand, cost.astype(t.dtype), jnp.inf))
-    return jnp.where(dp.first >= 0, idx[jnp.maximum(dp.first, 0)], fallback)
+    first = dp.first
+    if min(static.tail, w) > 1:
+        first = _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_params, wait)
+    return jnp.where(first >= 0, idx[jnp.maximum(first, 0)], fallback)
+
+
+def _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_params, wait):
+    """The first pick (window index) of the best of the layers ``count, count - 1, ...``
+    (``min(tail, W)`` of them; module docstring): each layer's best set, then ``base``
+    over every item left (the window's others included) up to slot ``step + W +
+    tail_horizon``; lexicographic (items lost, then the end), ties and near-ties to the
+    larger set. -1 if no layer has a set (the caller falls back to the base's choice)."""
+    w, n_pad = static.window, beat.x0.shape[0]
+    n_layers = min(static.tail, w)
+    ks = dp.count - jnp.arange(n_layers, dtype=jnp.int32)
+    valid = (ks >= 1) & jnp.isfinite(dp.layer_value[jnp.maximum(ks, 0)])
+    ks = jnp.maximum(ks, 0)
+    hidden = done | ~visible(beat, t, params, planner_params)  # the items lost now are no one's
+    bits = (dp.layer_set[ks][:, None] >> jnp.arange(w, dtype=jnp.int32)[None, :]) & 1  # (L, W)
+    member = jnp.zeros((n_layers, n_pad), bool).at[:, idx].max(bits.astype(bool))
+
+    steps = w + static.tail_horizon
+    until = carry.step + steps
+
+    def complete(k, mem):
+        c = carry._replace(t=dp.layer_value[k], robot_xy=slots[jnp.maximum(k - 1, 0)], done=hidden | mem,
+                           step=carry.step + k, filled=carry.filled + k, src=carry.step + k)
+        end, lost = simulate_base(c, beat, params, None, static.base, steps, wait, until=until)
+        return end.t, lost
+
+    t_end, lost = jax.vmap(complete)(ks, member)
+    t_end = t_end * jnp.where(jnp.arange(n_layers) > 0, 1 + _NEAR_TIE, 1.0).astype(t_end.dtype)
+    best = lexicographic_best(lost, t_end, valid)
+    return jnp.where(valid.any(), dp.layer_first[ks[best]], dp.first)
 
 
 def plan_beat(key, items_xy, params, static, planner_params, *, t0, robot_xy, wait):

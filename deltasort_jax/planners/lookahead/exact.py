@@ -80,12 +80,19 @@ class SubsetDP(NamedTuple):
         count: () int32 items in the best set.
         first: () int32 the first pick (window index) of its order, -1 if it is empty.
         order: (W,) int32 its order (window indices), -1 after the last pick; None unless asked.
+        layer_value: (W + 1,) the least V of each layer k = 0..W (the best set of k items), s
+            (+inf where no set of k items is feasible).
+        layer_first: (W + 1,) int32 the first pick (window index) of each layer's best set.
+        layer_set: (W + 1,) int32 each layer's best set as a bit mask over the window.
     """
 
     value: Any
     count: Any
     first: Any
     order: Any
+    layer_value: Any = None
+    layer_first: Any = None
+    layer_set: Any = None
 
 
 @functools.cache
@@ -147,6 +154,7 @@ def subset_dp(x0, y0, entry, active, first_ok, t_start, robot_xy, slots_after, p
     value = jnp.asarray(t_start, dtype)[None]
     first = jnp.full(1, -1, jnp.int32)
     mins, argmins, firsts, choices = [value[0]], [jnp.zeros((), jnp.int32)], [jnp.full((), -1, jnp.int32)], []
+    masks = [jnp.zeros((), jnp.int32)]
     for k, (mem, prank) in enumerate(layers, start=1):
         from_xy = robot_xy if k == 1 else slots_after[k - 2]
         ok = active[mem] & (first_ok[mem] if k == 1 else True)
@@ -161,7 +169,8 @@ def subset_dp(x0, y0, entry, active, first_ok, t_start, robot_xy, slots_after, p
         argmins.append(r)
         firsts.append(first[r])
         choices.append(b.astype(jnp.int8))
-    mins, argmins, firsts = jnp.stack(mins), jnp.stack(argmins), jnp.stack(firsts)
+        masks.append(jnp.sum(jnp.left_shift(jnp.int32(1), jnp.asarray(mem)[r]), dtype=jnp.int32))
+    mins, argmins, firsts, masks = jnp.stack(mins), jnp.stack(argmins), jnp.stack(firsts), jnp.stack(masks)
     count = jnp.max(jnp.where(jnp.isfinite(mins), jnp.arange(w + 1), 0)).astype(jnp.int32)
     order = None
     if want_order:
@@ -174,7 +183,7 @@ def subset_dp(x0, y0, entry, active, first_ok, t_start, robot_xy, slots_after, p
             valid = k <= count
             order = order.at[k - 1].set(jnp.where(valid, jnp.asarray(mem)[r, b], -1))
             r = jnp.where(valid, jnp.asarray(prank)[r, b], 0)
-    return SubsetDP(mins[count], count, firsts[count], order)
+    return SubsetDP(mins[count], count, firsts[count], order, mins, firsts, masks)
 
 
 def plan_beat(key, items_xy, params, static, planner_params, *, t0, robot_xy, wait):

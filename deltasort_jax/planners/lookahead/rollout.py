@@ -24,10 +24,10 @@ import jax.numpy as jnp
 from .common import base_cost, check_items, engine_step, plan_beat_with, ranked, slot_at, visible
 
 
-def simulate_base(carry, beat, params, first, base: str, steps: int, wait: bool):
+def simulate_base(carry, beat, params, first, base: str, steps: int, wait: bool, until=None):
     """Pick ``first`` (padded index; ``None``: no forced pick) from ``carry`` with the
     engine's step, then follow ``base`` for at most ``steps`` slots (never past the
-    beat's last slot).
+    beat's last slot, nor past slot ``until`` when given: a traced slot index).
 
     Returns:
         (carry after it, items lost () int32): lost counts the items lost on the way
@@ -40,7 +40,7 @@ def simulate_base(carry, beat, params, first, base: str, steps: int, wait: bool)
 
     def body(c, _):
         new, _ = engine_step(c, beat, params, 0, slot_at(params, c.step), wait, policy=base)
-        live = c.step < n_slots
+        live = c.step < (n_slots if until is None else jnp.minimum(until, n_slots))
         return jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, c), None
 
     c, _ = jax.lax.scan(body, c, None, length=steps)
