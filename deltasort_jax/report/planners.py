@@ -59,10 +59,14 @@ def _oneshot(s: dict) -> str:
     lines += ["", f"Han et al.'s anchors: greedy {lo:g}-{hi:g} % more time than the optimum; the windowed DP "
               f"(W = 9) within {s['han_dp_within_pct']:g} %."]
     if dp9:
-        worst = max(abs(r["time_over_exact_pct"]) for r in dp9)
+        cfg = s.get("dp")
+        how = f" (base {cfg['base']}, tail {cfg['tail']}, tail horizon {cfg['tail_horizon']})" if cfg else ""
+        over = ", ".join(f"{r['time_over_exact_pct']:.3f} % at n = {r['n_items']}" for r in dp9)
         extra = max(r["extra_misses"] for r in dp9)
-        lines.append(f"Here `dp` W = 9 is within {worst:.3f} % of the optimum's time (largest over n) and loses "
-                     f"at most {extra:.3f} more items per instance.")
+        opt = [100 * r["share_optimal"] for r in dp9]
+        lines.append(f"Here `dp` W = 9{how} takes {over} over the optimum's time (negative where it loses more "
+                     f"items), loses at most {extra:.3f} more items per instance, and finds the optimum on "
+                     f"{min(opt):.1f}-{max(opt):.1f} % of the instances.")
     exact = {r["n_items"]: r["wall_s_per_instance"] for r in rows if r["method"] == "exact"}
     if exact:
         lines.append("`exact` wall time per instance (batched, this machine): "
