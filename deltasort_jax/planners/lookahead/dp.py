@@ -14,11 +14,14 @@ best sets of the layers ``count, count - 1, ..., count - L + 1`` are each comple
 the engine's step by ``base`` over every item left (the window's others included) for
 ``tail_horizon`` picks after the window (all completions end at the same slot, or at the
 beat's end), scored lexicographically (items lost, then the end), and the first pick of
-the best is committed; a smaller set must be better by more than 1e-6 relative (ties and
-float near-ties keep the layer of the most items). ``tail`` <= 1 is the window's DP alone.
-Measured on the ``han_oneshot`` instances (150 mm/s, W = 9; README): the optimum found on
-99 / 77 / 38 % of the instances at n = 12 / 16 / 20 with L = 3, against 85 / 29 / 15 %
-with the DP alone. A window that covers every remaining item is the exact DP from the
+the best is committed; a smaller set must take less time from the decision by more than
+1e-6 relative (ties and float near-ties keep the layer of the most items). ``tail`` <= 1
+is the window's DP alone. Measured on the ``han_oneshot`` instances (150 mm/s, W = 9;
+README): the optimum found on 99.6 / 77 / 44 % of the instances at n = 12 / 16 / 20 with
+L = 3, against 83 / 29 / 12.5 % with the DP alone. Limits: a completion starts from the
+DP's end state, so with distinct slots an item the engine would write off at one of the
+skipped decisions may still be picked in it; losses are counted up to the completions'
+common last slot. A window that covers every remaining item is the exact DP from the
 current state (its layer of the most items is the optimum, which no completion beats by
 more than the margin), so ``dp`` with ``window >= items_per_beat`` plans single beats as
 well as ``exact`` (the same optimum; tested).
@@ -37,7 +40,7 @@ from .common import base_cost, check_items, plan_beat_with, ranked, slot_at, vis
 from .exact import subset_dp
 from .rollout import lexicographic_best, simulate_base
 
-_NEAR_TIE = 1e-6  # a smaller set's completion must end this much earlier (relative) to win
+_NEAR_TIE = 1e-6  # a smaller set's completion must take this much less time (relative) to win
 
 
 def decide(carry, beat, t, cand, done, *, params, static, planner_params, wait):
@@ -83,8 +86,9 @@ def _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_p
         return end.t, lost
 
     t_end, lost = jax.vmap(complete)(ks, member)
-    t_end = t_end * jnp.where(jnp.arange(n_layers) > 0, 1 + _NEAR_TIE, 1.0).astype(t_end.dtype)
-    best = lexicographic_best(lost, t_end, valid)
+    # the margin scales the time from this decision (not the run's clock, which grows)
+    span = (t_end - t) * jnp.where(jnp.arange(n_layers) > 0, 1 + _NEAR_TIE, 1.0).astype(t_end.dtype)
+    best = lexicographic_best(lost, span, valid)
     return jnp.where(valid.any(), dp.layer_first[ks[best]], dp.first)
 
 
