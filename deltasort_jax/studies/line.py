@@ -79,6 +79,8 @@ def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, r
     layouts = beats_for_seeds(np.arange(seed, seed + streams), sc, beats, True, np.float32)
     if 1 not in robots:
         raise ValueError("the line study needs the single robot (robots must start with 1)")
+    if "free" not in rules:
+        raise ValueError("the line study needs the single robot under the rule 'free' (its median sets the brackets)")
     rows: list[dict] = []
 
     def one(job):
@@ -99,8 +101,6 @@ def matching_speeds(sc: Scene, *, seed: int, streams: int, beats: int, robots, r
             atomic_write_csv(out_csv, pd.DataFrame(rows), float_format="%.6g")
 
     single = [(1, rule, *v1_bracket) for rule in rules if rule in ("beat", "free")]
-    if "free" not in rules:
-        raise ValueError("the line study needs the single robot under the rule 'free' (its median sets the brackets)")
     done = dict(zip((job[1] for job in single), concurrent_map(one, single, on_result=keep), strict=True))
     v1 = float(np.nanmedian(done["free"][0]))
     concurrent_map(one, [(k, rule, 0.4 * k * v1, 1.3 * k * v1) for k in robots if k != 1 for rule in rules],

@@ -214,22 +214,17 @@ def run(out_dir, *, quick: bool, seed: int = 0, progress: bool = True, scene=Non
     check_stream(NON_OVERLAPPING, sc, "continuous")
     speed = float(size["speed"])
     chunk = chunks["chunk_continuous"]
-    # the three parts are independent: they run side by side (each also runs its own
-    # configurations two at a time), each written as soon as it and the ones before are done
-    parts = (
-        ("vision_filter.csv", lambda: filter_quality(
-            sc, seed=seed, seeds=size["seeds"], beats=size["beats"], triggers=size["triggers"], sigmas=size["sigmas"],
-            speed=speed, chunk=chunk, cache_dir=cache_dir, progress=progress)),
-        ("vision_tolerance.csv", lambda: tolerance_scan(
-            sc, seed=seed, seeds=size["seeds"], beats=size["beats"], tols=size["tols"], sigmas=size["tol_sigmas"],
-            speed=speed, chunk=chunk, cache_dir=cache_dir, progress=progress)),
-        ("vision_matching_speed.csv", lambda: matching_speeds(
-            sc, seed=seed, seeds=size["ms_seeds"], beats=size["ms_beats"], iters=size["ms_iters"],
-            bracket=tuple(size["ms_bracket"]), chunk=chunk, strategies=size["ms_strategies"],
-            sensings=size["ms_sensings"], cache_dir=cache_dir, progress=progress)),
-    )
-    flt, tol, ms = concurrent_map(lambda part: part[1](), parts, on_result=lambda i, df: atomic_write_csv(
-        out / parts[i][0], df, float_format="%.6g"))
+    # each part runs its own configurations two at a time; the parts side by side measured no gain
+    flt = filter_quality(sc, seed=seed, seeds=size["seeds"], beats=size["beats"], triggers=size["triggers"],
+                         sigmas=size["sigmas"], speed=speed, chunk=chunk, cache_dir=cache_dir, progress=progress)
+    atomic_write_csv(out / "vision_filter.csv", flt, float_format="%.6g")
+    tol = tolerance_scan(sc, seed=seed, seeds=size["seeds"], beats=size["beats"], tols=size["tols"],
+                         sigmas=size["tol_sigmas"], speed=speed, chunk=chunk, cache_dir=cache_dir, progress=progress)
+    atomic_write_csv(out / "vision_tolerance.csv", tol, float_format="%.6g")
+    ms = matching_speeds(sc, seed=seed, seeds=size["ms_seeds"], beats=size["ms_beats"], iters=size["ms_iters"],
+                         bracket=tuple(size["ms_bracket"]), chunk=chunk, strategies=size["ms_strategies"],
+                         sensings=size["ms_sensings"], cache_dir=cache_dir, progress=progress)
+    atomic_write_csv(out / "vision_matching_speed.csv", ms, float_format="%.6g")
     summary = summarize(sc, flt, tol, ms, seed=seed, size=size)
     summary["wall_s"] = round(time.perf_counter() - t0, 2)
     atomic_write_text(out / SUMMARY, json_text(summary, indent=1))

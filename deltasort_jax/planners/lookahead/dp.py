@@ -76,8 +76,8 @@ def _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_p
     bits = (dp.layer_set[ks][:, None] >> jnp.arange(w, dtype=jnp.int32)[None, :]) & 1  # (L, W)
     member = jnp.zeros((n_layers, n_pad), bool).at[:, idx].max(bits.astype(bool))
 
-    steps = w + static.tail_horizon
-    until = carry.step + steps
+    until = carry.step + w + static.tail_horizon  # the common last slot
+    steps = w + static.tail_horizon - 1  # the longest completion (from one pick on)
 
     def complete(k, mem):
         c = carry._replace(t=dp.layer_value[k], robot_xy=slots[jnp.maximum(k - 1, 0)], done=hidden | mem,
