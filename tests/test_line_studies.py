@@ -61,9 +61,10 @@ def test_planners_continuous_study_writes_and_renders(tmp_path):
 
 def test_planner_robots_in_the_window_scope(capsys):
     """A look-ahead planner decides for a line robot (one drop-off point, Poisson stream): every
-    item once, and dp with a window of 1 (its base fs ranks the single item) is fs itself."""
+    item once, and dp with one window (``--shifts 1``) of 1 (its base fs ranks the single item) is fs
+    itself."""
     out = {}
-    for argv in (["--policy", "dp", "--window", "1"], ["--policy", "fs"]):
+    for argv in (["--policy", "dp", "--window", "1", "--shifts", "1"], ["--policy", "fs"]):
         assert main(["line", "--scene", "fixed_dropoff", "--stream", "poisson", "--rate", "3", "--speed", "150",
                      "--beats", "3", "--scope", "window", "--json", *argv]) == 0
         out[argv[1] + (argv[3] if len(argv) > 2 else "")] = json.loads(capsys.readouterr().out)

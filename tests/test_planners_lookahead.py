@@ -167,6 +167,7 @@ def test_planners__sweeping_the_speed_does_not_recompile(monkeypatch):
     (["--policy", "dp", "--window", "0"], "window must be an integer in [1, 20]"),
     (["--policy", "dp", "--tail", "-1"], "tail must be an integer in [0, 20]"),
     (["--policy", "dp", "--tail-horizon", "0"], "tail_horizon must be an integer in [1, 1000]"),
+    (["--policy", "dp", "--shifts", "0"], "shifts must be an integer in [1, 20]"),
     (["--policy", "dp", "--window", "13"], "window (--window) must be an integer in [1, items_per_beat = 12]"),
     (["--policy", "rollout", "--width", "-1"], "width must be an integer"),
     (["--policy", "rollout", "--horizon", "13"], "horizon (--horizon) must be an integer in [1, items_per_beat"),
@@ -185,52 +186,65 @@ def test_cli__exact_refuses_more_than_20_items(capsys):
         plan_run("exact", jax.random.PRNGKey(0), _beats(Scene(), 1), _params(Scene(), 7.0))
 
 
-def _first_pick_reference(layout_xy, params, window: int, tail: int):
+def _first_pick_reference(layout_xy, params, window: int, tail: int, shifts: int = 1):
     """dp's first decision at a beat's start by enumeration (fixed drop-off, FIFO base, the
-    completions reaching the beat's end): the window is the ``window`` most downstream
-    items; for each k the best set of k of them is the forced order of k window items
-    with the earliest free time after its k-th place; the layers ``count, count - 1, ...``
-    (``tail`` of them) are completed by FIFO (the rest ranked by x) in the event-by-event
-    reference and the best (misses, end) wins, a smaller set only by more than 1e-6.
-    Returns (first pick, count layer's first pick), or None if an item is lost at t = 0."""
+    completions reaching the beat's end): window s holds the items ranked s .. s + window - 1
+    by x (s < ``shifts``); for each k the best set of k of them is the forced order of k
+    window items with the earliest free time after its k-th place; the layers ``count,
+    count - 1, ...`` (``tail`` of them) are completed by FIFO (the rest ranked by x) in the
+    event-by-event reference and the best (misses, end) wins, a smaller set only by more
+    than 1e-6; then the best window the same way, a shifted one only by more than 1e-6.
+    Returns (first pick, window 0's count layer's first pick, the chosen window), or None if
+    an item is lost at t = 0."""
     n = layout_xy.shape[0]
     fifo = [int(i) for i in np.argsort(layout_xy[:, 0], kind="stable")]
-    win = fifo[:window]
     dwell = float(np.asarray(params.place_dwell_s))
-    best = {}  # k -> (V, forced order, outcome)
-    for k in range(1, window + 1):
-        for seq in itertools.permutations(win, k):
-            rest = [i for i in fifo if i not in seq]
-            pri = np.empty(n, np.int32)
-            pri[list(seq) + rest] = np.arange(n)
-            ref = simulate_reference(layout_xy[None], params, "order", "single", pri[None]).beats[0]
-            if np.any(ref.lost_t == 0.0):
-                return None
-            if list(ref.item[:k]) != list(seq):
-                continue  # the forced order is not feasible
-            v = float(ref.t_place[k - 1]) + dwell
-            if k not in best or v < best[k][0]:
-                best[k] = (v, seq, (ref.misses, ref.t_end_s))
-    count = max(best)
-    layers = [k for k in range(count, count - tail, -1) if k in best]
-    scores = [(best[k][2][0], best[k][2][1] * (1.0 if k == count else 1 + 1e-6)) for k in layers]
-    return best[layers[int(np.argmin([m * 1e4 + t for m, t in scores]))]][1][0], best[count][1][0]
+    choices = []  # per window: (misses, end with margins, first pick, count layer's first pick)
+    for s in range(shifts):
+        win = fifo[s:s + window]
+        best = {}  # k -> (V, forced order, outcome)
+        for k in range(1, len(win) + 1):
+            for seq in itertools.permutations(win, k):
+                rest = [i for i in fifo if i not in seq]
+                pri = np.empty(n, np.int32)
+                pri[list(seq) + rest] = np.arange(n)
+                ref = simulate_reference(layout_xy[None], params, "order", "single", pri[None]).beats[0]
+                if np.any(ref.lost_t == 0.0):
+                    return None
+                if list(ref.item[:k]) != list(seq):
+                    continue  # the forced order is not feasible
+                v = float(ref.t_place[k - 1]) + dwell
+                if k not in best or v < best[k][0]:
+                    best[k] = (v, seq, (ref.misses, ref.t_end_s))
+        if not best:
+            continue
+        count = max(best)
+        layers = [k for k in range(count, count - tail, -1) if k in best]
+        scores = [(best[k][2][0], best[k][2][1] * (1.0 if k == count else 1 + 1e-6)) for k in layers]
+        i = int(np.argmin([m * 1e4 + t for m, t in scores]))
+        choices.append((scores[i][0], scores[i][1] * (1.0 if s == 0 else 1 + 1e-6), best[layers[i]][1][0],
+                        best[count][1][0]))
+    j = int(np.argmin([m * 1e4 + t for m, t, _, _ in choices]))
+    return choices[j][2], choices[0][3], j
 
 
-def test_dp__the_tail_choice_equals_an_enumeration_of_the_layers_completions():
+@pytest.mark.parametrize("shifts", [1, 3])
+def test_dp__the_tail_choice_equals_an_enumeration_of_the_layers_completions(shifts):
     n, window, tail = 6, 4, 3
     scene = _dropoff_scene(n)
-    config = lookahead.DPConfig(window=window, tail=tail, tail_horizon=n)
-    checked = switched = 0
+    config = lookahead.DPConfig(window=window, tail=tail, tail_horizon=n, shifts=shifts)
+    checked = switched = shifted = 0
     for speed in (150.0, 300.0):
         params, layout = _params(scene, speed), _beats(scene, 10, seed=40 + int(speed))
         res = plan_run("dp", jax.random.PRNGKey(0), layout, params, config)
         for b in range(layout.shape[0]):
-            ref = _first_pick_reference(layout[b], params, window, tail)
+            ref = _first_pick_reference(layout[b], params, window, tail, shifts)
             if ref is None:
                 continue
-            first, count_first = ref
+            first, count_first, window_chosen = ref
             assert int(np.argmin(res.priority[b])) == first, (speed, b)
             checked += 1
             switched += first != count_first
+            shifted += window_chosen > 0
     assert checked >= 12 and switched >= 1  # the completions changed some first pick
+    assert shifted >= (1 if shifts > 1 else 0)  # and a shifted window won somewhere

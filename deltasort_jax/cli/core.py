@@ -31,7 +31,7 @@ from ..studies.bench_vision import DEFAULT_STREAMS, bench_vision
 from .args import add_stream_args, add_vision_arg, stream_spec
 
 # command-line options that set fields of a planner's config (where the planner has them)
-PLANNER_OPTIONS = ("pop_size", "generations", "window", "tail", "tail_horizon", "base", "width", "horizon", "beam")
+PLANNER_OPTIONS = ("pop_size", "generations", "window", "tail", "tail_horizon", "shifts", "base", "width", "horizon", "beam")
 
 
 def sim_runners() -> tuple[str, ...]:
@@ -275,6 +275,8 @@ def register(sub) -> None:
                         "by the base policy to choose the first pick (default 3; 0: the window's DP alone)")
     p.add_argument("--tail-horizon", type=int, default=None,
                    help="dp: base-policy picks simulated after the window in each completion (default 9)")
+    p.add_argument("--shifts", type=int, default=None,
+                   help="dp: windows per decision, of the ranks 0..W-1, 1..W, ... (default 3; 1: the first W ranks)")
     p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
     p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
     p.add_argument("--horizon", type=int, default=None,

@@ -60,7 +60,8 @@ def _oneshot(s: dict) -> str:
               f"(W = 9) within {s['han_dp_within_pct']:g} %."]
     if dp9:
         cfg = s.get("dp")
-        how = f" (base {cfg['base']}, tail {cfg['tail']}, tail horizon {cfg['tail_horizon']})" if cfg else ""
+        how = (f" (base {cfg['base']}, tail {cfg['tail']}, tail horizon {cfg['tail_horizon']}"
+               f"{', shifts ' + str(cfg['shifts']) if 'shifts' in cfg else ''})" if cfg else "")
         over = ", ".join(f"{r['time_over_exact_pct']:.3f} % at n = {r['n_items']}" for r in dp9)
         extra = max(r["extra_misses"] for r in dp9)
         opt = [100 * r["share_optimal"] for r in dp9]

@@ -101,7 +101,8 @@ class ExactConfig:
 @dataclasses.dataclass(frozen=True)
 class DPConfig:
     """``dp``: at each decision the exact DP over the next ``window`` items ranked by ``base``,
-    its first pick chosen by completing the best sets of its last ``tail`` layers.
+    its first pick chosen by completing the best sets of its last ``tail`` layers, over
+    ``shifts`` windows (the ranks ``0..W-1``, ``1..W``, ...).
 
     Attributes:
         window: W, items per DP (1..20; 2^W states per decision).
@@ -113,6 +114,10 @@ class DPConfig:
         tail_horizon: base-policy picks simulated after the window in each completion
             (1..1000; the completions end at the same slot, ``W + tail_horizon`` after the
             decision's, or at the beat's end).
+        shifts: S, windows per decision (1..20): the window of ranks ``s .. s + W - 1`` for
+            ``s = 0 .. S - 1`` (the items ranked before ``s`` left to the completions),
+            each chosen as above; the best (items lost, then the end; a shifted window only
+            by more than 1e-6) names the first pick. 1: the window of the first W ranks.
         lookahead_mm, beat_batch, unroll: as :class:`ExactConfig`.
     """
 
@@ -120,6 +125,7 @@ class DPConfig:
     base: str = "fs"
     tail: int = 3
     tail_horizon: int = 9
+    shifts: int = 3
     lookahead_mm: float = 0.0
     beat_batch: int = 32
     unroll: int = 1
@@ -128,6 +134,7 @@ class DPConfig:
         _int_in("window", self.window, 1, MAX_WINDOW)
         _int_in("tail", self.tail, 0, MAX_WINDOW)
         _int_in("tail_horizon", self.tail_horizon, 1, 1000)
+        _int_in("shifts", self.shifts, 1, MAX_WINDOW)
         _check_base(self.base)
         _check_common(self)
 

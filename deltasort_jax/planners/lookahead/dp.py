@@ -26,8 +26,22 @@ current state (its layer of the most items is the optimum, which no completion b
 more than the margin), so ``dp`` with ``window >= items_per_beat`` plans single beats as
 well as ``exact`` (the same optimum; tested).
 
-Cost per decision: ``W 2^(W-1)`` DP steps (W = 9: 2304) and L completions of at most
-``W + tail_horizon`` engine steps.
+**Which window** (``shifts`` = S). Where many items must be lost (the fixed drop-off at
+150 mm/s, n = 20: the optimum gives up 8-10 of 20), the first W ranks are mostly items
+the optimum gives up at once, and a window of them cannot hold its first picks (read
+off the instances: the optimum's first pick is often the 6th-10th most downstream, dp's
+one of the first five). So the windows of the ranks ``s .. s + W - 1`` for ``s = 0 ..
+S - 1`` are each chosen as above (the items ranked before ``s`` stay with the
+completions: they are picked there if they can still be), and the best of their choices
+(items lost, then the end; a shifted window only by more than the same 1e-6) is
+committed. Measured (W = 9, L = 3, the ``han_oneshot`` instances; README): S = 3 finds
+the optimum on 56 % of 48 instances at n = 20 (38 % with S = 1) and 83 % of 200 at
+n = 16 (77 %); S = 2 and 4 gain less. With ``window >= items`` the unshifted window is
+the exact DP and a shifted one cannot beat it by the margin, so ``dp`` still equals
+``exact`` there (tested).
+
+Cost per decision: S windows of ``W 2^(W-1)`` DP steps (W = 9: 2304) and ``S L``
+completions of at most ``W + tail_horizon`` engine steps.
 """
 
 from __future__ import annotations
@@ -44,21 +58,39 @@ _NEAR_TIE = 1e-6  # a smaller set's completion must take this much less time (re
 
 
 def decide(carry, beat, t, cand, done, *, params, static, planner_params, wait):
-    """The dp rule at one decision: the window's DP first pick (padded item index), or the
-    base policy's choice when the DP finds none."""
+    """The dp rule at one decision: the first pick (padded item index) of the best of the
+    ``shifts`` windows' choices (module docstring), or the base policy's choice when no
+    window's DP finds one."""
     w = static.window
+    shifts = static.shifts
     slot = slot_at(params, carry.step)
     cost = base_cost(static.base, beat, t, carry.robot_xy, slot, params)
     eligible = ~done & visible(beat, t, params, planner_params)
-    idx, act = ranked(cost, eligible, w)
+    n_pad = beat.x0.shape[0]
+    idx_all, act_all = ranked(cost, eligible, min(w + shifts - 1, n_pad))
     slots = slot_at(params, carry.step + jnp.arange(w))
-    dp = subset_dp(beat.x0[idx], beat.y0[idx], beat.entry_t[idx], act, cand[idx], t, carry.robot_xy, slots,
-                   params, wait)
     fallback, _ = first_argmin(jnp.where(cand, cost.astype(t.dtype), jnp.inf))
-    first = dp.first
-    if min(static.tail, w) > 1:
-        first = _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_params, wait)
-    return jnp.where(first >= 0, idx[jnp.maximum(first, 0)], fallback)
+
+    def one(s):  # the window of ranks s .. s + w - 1: (pick, its items lost, span, found)
+        idx = jax.lax.dynamic_slice_in_dim(idx_all, s, w)
+        act = jax.lax.dynamic_slice_in_dim(act_all, s, w)
+        dp = subset_dp(beat.x0[idx], beat.y0[idx], beat.entry_t[idx], act, cand[idx], t, carry.robot_xy, slots,
+                       params, wait)
+        if min(static.tail, w) > 1 or shifts > 1:
+            first, lost, span, ok = _tail_choice(carry, beat, t, done, dp, idx, slots, params, static,
+                                                 planner_params, wait)
+        else:
+            first, lost, span, ok = dp.first, jnp.zeros((), jnp.int32), jnp.zeros((), t.dtype), dp.first >= 0
+        return jnp.where(first >= 0, idx[jnp.maximum(first, 0)], -1), lost, span, ok & (first >= 0)
+
+    if shifts == 1:
+        j, _, _, _ = one(0)
+    else:
+        n_win = min(shifts, n_pad - w + 1)  # windows inside the ranked items
+        js, lost, span, ok = jax.vmap(one)(jnp.arange(n_win))
+        span = span * jnp.where(jnp.arange(n_win) > 0, 1 + _NEAR_TIE, 1.0).astype(span.dtype)
+        j = js[lexicographic_best(lost, span, ok)]
+    return jnp.where(j >= 0, j, fallback)
 
 
 def _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_params, wait):
@@ -66,9 +98,10 @@ def _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_p
     (``min(tail, W)`` of them; module docstring): each layer's best set, then ``base``
     over every item left (the window's others included) up to slot ``step + W +
     tail_horizon``; lexicographic (items lost, then the end), ties and near-ties to the
-    larger set. -1 if no layer has a set (the caller falls back to the base's choice)."""
+    larger set. Returns (first pick or -1 if no layer has a set, the best completion's items
+    lost and time from the decision (margin included), whether a layer has a set)."""
     w, n_pad = static.window, beat.x0.shape[0]
-    n_layers = min(static.tail, w)
+    n_layers = max(1, min(static.tail, w))
     ks = dp.count - jnp.arange(n_layers, dtype=jnp.int32)
     valid = (ks >= 1) & jnp.isfinite(dp.layer_value[jnp.maximum(ks, 0)])
     ks = jnp.maximum(ks, 0)
@@ -89,7 +122,7 @@ def _tail_choice(carry, beat, t, done, dp, idx, slots, params, static, planner_p
     # the margin scales the time from this decision (not the run's clock, which grows)
     span = (t_end - t) * jnp.where(jnp.arange(n_layers) > 0, 1 + _NEAR_TIE, 1.0).astype(t_end.dtype)
     best = lexicographic_best(lost, span, valid)
-    return jnp.where(valid.any(), dp.layer_first[ks[best]], dp.first)
+    return (jnp.where(valid.any(), dp.layer_first[ks[best]], dp.first), lost[best], span[best], valid.any())
 
 
 def plan_beat(key, items_xy, params, static, planner_params, *, t0, robot_xy, wait):
