@@ -23,7 +23,7 @@ SPEEDS = (7.0, 150.0, 300.0)  # order hardly matters / items lost / FIFO far fro
 N, K = 6, 6
 CONFIGS = {  # one config per planner
     "exact": None,
-    "dp": lookahead.DPConfig(window=N),
+    "dp": lookahead.DPConfig(window=N, shifts=3),  # the shifted windows too: still exact at W = N
     "rollout": lookahead.RolloutConfig(base="greedy_nc", width=3),
     "beam": lookahead.BeamConfig(beam=2, horizon=2, width=2, base="greedy"),
 }

@@ -276,7 +276,7 @@ def register(sub) -> None:
     p.add_argument("--tail-horizon", type=int, default=None,
                    help="dp: base-policy picks simulated after the window in each completion (default 9)")
     p.add_argument("--shifts", type=int, default=None,
-                   help="dp: windows per decision, of the ranks 0..W-1, 1..W, ... (default 3; 1: the first W ranks)")
+                   help="dp: windows per decision, of the ranks 0..W-1, 1..W, ... (default 1: the first W ranks)")
     p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
     p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
     p.add_argument("--horizon", type=int, default=None,

@@ -110,6 +110,14 @@ def _policy_batch(policy: str, layout, params):
     return np.asarray(res.beat_time_s, np.float64), np.asarray(res.misses)
 
 
+def _dp_config() -> dict:
+    """The dp settings the study ran with: base, tail, tail horizon, and the windows per
+    decision where not one (the summaries before ``shifts`` existed have no such key)."""
+    cfg = configure("dp")
+    out = {f: getattr(cfg, f) for f in ("base", "tail", "tail_horizon")}
+    return out | ({"shifts": cfg.shifts} if cfg.shifts != 1 else {})
+
+
 def run(out_dir, *, quick: bool = False, seed: int = 0, progress: bool = False, scene: Scene | None = None,
         ns=None, instances=None, ga_instances=None, ga_ns=None, speed=None, windows=None, planners=None,
         policies=None, ga_config=None) -> dict:
@@ -219,7 +227,7 @@ def run(out_dir, *, quick: bool = False, seed: int = 0, progress: bool = False, 
         "scene": PRESET, "dropoff_xy_mm": list(DROPOFF_XY_MM), "belt_speed_mm_s": speed, "seed": seed,
         "ns": list(ns), "instances": {str(n): counts[n] for n in ns}, "ga_instances": ga_instances,
         "ga_ns": [n for n in ns if n in ga_ns], "ga": {"pop_size": ga_config.pop_size, "generations": ga_config.generations},
-        "windows": list(windows), "dp": {f: getattr(configure("dp"), f) for f in ("base", "tail", "tail_horizon", "shifts")},
+        "windows": list(windows), "dp": _dp_config(),
         "han_greedy_over_opt_pct": list(HAN_GREEDY_OVER_OPT_PCT),
         "han_dp_within_pct": HAN_DP_WITHIN_PCT, "wall_s_per_instance": walls,
         "rows": json.loads(df.to_json(orient="records")),

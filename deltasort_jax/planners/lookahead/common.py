@@ -117,7 +117,8 @@ class DPConfig:
         shifts: S, windows per decision (1..20): the window of ranks ``s .. s + W - 1`` for
             ``s = 0 .. S - 1`` (the items ranked before ``s`` left to the completions),
             each chosen as above; the best (items lost, then the end; a shifted window only
-            by more than 1e-6) names the first pick. 1: the window of the first W ranks.
+            by more than 1e-6) names the first pick. 1 (the default): the window of the first W
+            ranks. Helps where many items must be lost, costs S times the DP (:mod:`.dp`).
         lookahead_mm, beat_batch, unroll: as :class:`ExactConfig`.
     """
 
@@ -125,7 +126,7 @@ class DPConfig:
     base: str = "fs"
     tail: int = 3
     tail_horizon: int = 9
-    shifts: int = 3
+    shifts: int = 1
     lookahead_mm: float = 0.0
     beat_batch: int = 32
     unroll: int = 1

@@ -34,9 +34,16 @@ one of the first five). So the windows of the ranks ``s .. s + W - 1`` for ``s =
 S - 1`` are each chosen as above (the items ranked before ``s`` stay with the
 completions: they are picked there if they can still be), and the best of their choices
 (items lost, then the end; a shifted window only by more than the same 1e-6) is
-committed. Measured (W = 9, L = 3, the ``han_oneshot`` instances; README): S = 3 finds
-the optimum on 56 % of 48 instances at n = 20 (38 % with S = 1) and 83 % of 200 at
-n = 16 (77 %); S = 2 and 4 gain less. With ``window >= items`` the unshifted window is
+committed. Measured (W = 9, L = 3, S = 3 against S = 1, ``deltasort reproduce`` with
+S = 3 as the default at commit 92fbe75; README): one-shot instances (``han_oneshot``) the
+optimum on 97.1 / 83.5 / 68.8 % of them at n = 12 / 16 / 20 (99.6 / 77.0 / 43.8 %), time
+over it -0.039 / -0.159 / +0.158 % (-0.042 / -0.168 / +0.368 %); continuous fixed
+drop-off (``han_continuous``) +15.6 % over FIFO at 5 items/s (+14.0 %); but in the
+paper's scene across beat boundaries (``planners_continuous``) a matching speed 0.098
+mm/s *below* FS's (0.045 above with S = 1): there nothing must be lost and the FIFO
+completions that score a shifted window mislead it. So the default is S = 1; S = 3 is
+for dense streams where items must be given up, at S times the DP's cost per decision.
+With ``window >= items`` the unshifted window is
 the exact DP and a shifted one cannot beat it by the margin, so ``dp`` still equals
 ``exact`` there (tested).
 
