@@ -43,9 +43,8 @@ paper's scene across beat boundaries (``planners_continuous``) a matching speed 
 mm/s *below* FS's (0.045 above with S = 1): there nothing must be lost and the FIFO
 completions that score a shifted window mislead it. So the default is S = 1; S = 3 is
 for dense streams where items must be given up, at S times the DP's cost per decision.
-With ``window >= items`` the unshifted window is
-the exact DP and a shifted one cannot beat it by the margin, so ``dp`` still equals
-``exact`` there (tested).
+With ``window >= items`` the unshifted window is the exact DP and a shifted one cannot
+beat it by the margin, so ``dp`` still equals ``exact`` there (tested).
 
 Cost per decision: S windows of ``W 2^(W-1)`` DP steps (W = 9: 2304) and ``S L``
 completions of at most ``W + tail_horizon`` engine steps.
