@@ -25,6 +25,25 @@ def add_stream_args(p: argparse.ArgumentParser) -> None:
                    help="draw items at least item_diameter_mm apart (centre distance)")
 
 
+def add_lookahead_args(p: argparse.ArgumentParser, unit: str = "beat") -> None:
+    """The look-ahead planners' options (``dp``, ``rollout``, ``beam``; their config fields,
+    ``cli.core.PLANNER_OPTIONS``); ``unit`` names what a rollout runs to the end of."""
+    p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
+    p.add_argument("--tail", type=int, default=None,
+                   help="dp: DP layers (the most items, then one and two fewer, ...) whose best set is completed "
+                        "by the base policy to choose the first pick (default 3; 0: the window's DP alone)")
+    p.add_argument("--tail-horizon", type=int, default=None,
+                   help="dp: base-policy picks simulated after the window in each completion (default 9)")
+    p.add_argument("--shifts", type=int, default=None,
+                   help="dp: windows per decision, of the ranks 0..W-1, 1..W, ... (default 1: the first W ranks)")
+    p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
+    p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
+    p.add_argument("--horizon", type=int, default=None,
+                   help=f"rollout: base picks simulated after a candidate (default: to the end of the {unit}); "
+                        "beam: levels searched (default 3)")
+    p.add_argument("--beam", type=int, default=None, help="beam: partial orders kept per level (default 4)")
+
+
 def add_vision_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vision", action="store_true",
                    help="plan and pick from the camera's tracks (scene camera_*, detect_*, filter_tol_mm, "

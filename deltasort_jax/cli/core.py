@@ -28,7 +28,7 @@ from ..studies.bench import BENCH_PLANNERS, BENCH_POLICIES, run_bench
 from ..studies.bench_line import DEFAULT_STREAMS as LINE_STREAMS
 from ..studies.bench_line import bench_line
 from ..studies.bench_vision import DEFAULT_STREAMS, bench_vision
-from .args import add_stream_args, add_vision_arg, stream_spec
+from .args import add_lookahead_args, add_stream_args, add_vision_arg, stream_spec
 
 # command-line options that set fields of a planner's config (where the planner has them)
 PLANNER_OPTIONS = ("pop_size", "generations", "window", "tail", "tail_horizon", "shifts", "base", "width", "horizon", "beam")
@@ -269,20 +269,7 @@ def register(sub) -> None:
     p.add_argument("--plan", default=None, help="pick plan CSV (beat,item; e.g. an event log) for --policy order")
     p.add_argument("--pop-size", type=int, default=None, help="GA population (default 100)")
     p.add_argument("--generations", type=int, default=None, help="GA generations (default 300)")
-    p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
-    p.add_argument("--tail", type=int, default=None,
-                   help="dp: DP layers (the most items, then one and two fewer, ...) whose best set is completed "
-                        "by the base policy to choose the first pick (default 3; 0: the window's DP alone)")
-    p.add_argument("--tail-horizon", type=int, default=None,
-                   help="dp: base-policy picks simulated after the window in each completion (default 9)")
-    p.add_argument("--shifts", type=int, default=None,
-                   help="dp: windows per decision, of the ranks 0..W-1, 1..W, ... (default 1: the first W ranks)")
-    p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
-    p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
-    p.add_argument("--horizon", type=int, default=None,
-                   help="rollout: base picks simulated after a candidate (default: to the end of the beat); "
-                        "beam: levels searched (default 3)")
-    p.add_argument("--beam", type=int, default=None, help="beam: partial orders kept per level (default 4)")
+    add_lookahead_args(p)
     p.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     add_stream_args(p)

@@ -19,7 +19,7 @@ from ..planners.lookahead import LINE_PLANNERS, line_decider
 from ..runtime.frontend import PAPER_STREAM, stream_layouts_for_seeds
 from ..runtime.line import line_matching_speed_auto, line_summary, line_tables, make_line, run_line_events
 from ..runtime.sweeps import check_seed
-from .args import add_stream_args, add_vision_arg, stream_spec
+from .args import add_lookahead_args, add_stream_args, add_vision_arg, stream_spec
 from .core import add_scene_args, planner_config, warn_lines
 
 DEFAULT_BEATS = 50
@@ -145,19 +145,7 @@ def register(sub) -> None:
     p.add_argument("--box-change-s", type=float, default=None, help="time between a robot's boxes, s (default 0)")
     p.add_argument("--policy", default=None,
                    help="every robot's policy (default: the scene's [[robots]] or greedy), or a look-ahead planner (dp, rollout, beam; window scope)")
-    p.add_argument("--window", type=int, default=None, help="dp: items per DP window (default 9, at most 20)")
-    p.add_argument("--tail", type=int, default=None,
-                   help="dp: DP layers (the most items, then one and two fewer, ...) whose best set is completed "
-                        "by the base policy to choose the first pick (default 3; 0: the window's DP alone)")
-    p.add_argument("--tail-horizon", type=int, default=None,
-                   help="dp: base-policy picks simulated after the window in each completion (default 9)")
-    p.add_argument("--shifts", type=int, default=None,
-                   help="dp: windows per decision, of the ranks 0..W-1, 1..W, ... (default 1: the first W ranks)")
-    p.add_argument("--base", default=None, help="rollout, beam, dp: the base policy (default fs)")
-    p.add_argument("--width", type=int, default=None, help="rollout, beam: candidates scored per pick (default 4)")
-    p.add_argument("--horizon", type=int, default=None,
-                   help="rollout: base-policy picks simulated (default: to the end of the box); beam: levels")
-    p.add_argument("--beam", type=int, default=None, help="beam: partial orders kept per level (default 4)")
+    add_lookahead_args(p, unit="box")
     p.add_argument("--order", default=None,
                    help="every robot's placement order (default: the scene's [[robots]] or bottom_to_top)")
     p.add_argument("--speed", type=float, default=None, help="belt speed, mm/s (default: scene's)")
