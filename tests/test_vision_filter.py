@@ -111,6 +111,75 @@ def test_filter__equals_the_reference_on_random_frames(seed, sigma, tol, prob, v
     _compare_to_reference(jax.random.key(seed), x0, y0, valid, v, vp, sizes)
 
 
+def _spaced_stream(seed, n=N, pitch=24.0, jitter=1.5):
+    """n items on random points of a pitch x pitch grid over the item band, jittered:
+    centres at least pitch - 2 jitter apart (a non-overlapping stream)."""
+    rng = np.random.default_rng(seed)
+    rows = int((SCENE.belt_y_max_mm - SCENE.belt_y_min_mm) // pitch)
+    cells = rng.choice(rows * (2 * n // rows + 2), n, replace=False)
+    x0 = 500.0 + (cells // rows) * pitch + rng.uniform(-jitter, jitter, n)
+    y0 = SCENE.belt_y_min_mm + pitch / 2 + (cells % rows) * pitch + rng.uniform(-jitter, jitter, n)
+    valid = np.ones(n, bool)
+    valid[-5:] = False
+    return x0, y0, valid
+
+
+@jax.jit
+def _cluster_certified(key, x0, y0, valid, v, vp):
+    det = V.camera_frames(key, x0, y0, valid, v, vp, SIZES)
+    return ~V._cluster_assign(det, vp, SIZES)[3]
+
+
+@pytest.mark.parametrize("sigma, tol, prob, certified", [
+    (0.0, 8.0, 1.0, True), (0.5, 8.0, 0.9, True), (1.0, 8.0, 0.6, True),
+    (3.0, 8.0, 0.99, False),  # an item's detections spread wider than the tolerance
+    (0.5, 22.0, 1.0, False),  # a tolerance beyond the items' least distance (21 mm)
+])
+def test_filter__the_cluster_path_is_certified_on_spaced_items_and_equals_the_reference(sigma, tol, prob, certified):
+    # the default path on a non-overlapping stream: each item one track, proven, and the
+    # same tracks as the all-tracks reference; where the proof fails the stream goes to
+    # the scan, with the same result
+    vp = _vp(detect_sigma_mm=sigma, filter_tol_mm=tol, detect_prob=prob)
+    x0, y0, valid = _spaced_stream(int(sigma * 10 + tol))
+    key = jax.random.key(int(tol))
+    det, tracks, metrics = _compare_to_reference(key, x0, y0, valid, 60.0, vp, SIZES)
+    assert bool(_cluster_certified(key, x0, y0, valid, 60.0, vp)) == certified
+    if certified:
+        assert int(tracks.n_tracks) == int((det.detected.reshape(N, -1).any(axis=1)).sum())
+        assert metrics["duplicate_tracks"] == metrics["merged_items"] == 0
+
+
+@pytest.mark.parametrize("window", [16, 256])
+def test_filter__the_cluster_path_equals_the_scan_bit_for_bit_and_certifies_its_window(window):
+    # a small window: tracks evicted while their item is still in view make the scan's
+    # evictions doubtful, and the cluster path must then fall back to the scan
+    sizes = V.vision_sizes(SCENE, N, track_window=window, track_capacity=N * Q)
+    b = 6
+    rng = np.random.default_rng(window)
+    vps = [_vp(detect_sigma_mm=float(s), filter_tol_mm=float(t)) for s, t in
+           zip(rng.choice([0.0, 0.5, 1.0], b), rng.choice([8.0, 12.0], b), strict=True)]
+    vp = jax.tree.map(lambda *a: np.stack(a), *vps)
+    x0, y0, valid = (np.stack(a) for a in zip(*[_spaced_stream(int(s)) for s in rng.integers(0, 1 << 16, b)],
+                                                 strict=True))
+
+    @jax.jit
+    def paths(keys, x0, y0, valid, v, vp):
+        def one(key, x0, y0, valid, v, vp):
+            det = V.camera_frames(key, x0, y0, valid, v, vp, sizes)
+            return (V.location_filter(det, vp, sizes, method="cluster"),
+                    V.location_filter(det, vp, sizes, method="scan"), V._cluster_assign(det, vp, sizes)[3])
+        return jax.vmap(one)(keys, x0, y0, valid, v, vp)
+
+    clus, ref, fallback = _np(paths(jax.random.split(jax.random.key(window), b), x0, y0, valid,
+                                    rng.uniform(5.0, 300.0, b), vp))
+    for name in V.Tracks._fields:
+        np.testing.assert_array_equal(getattr(clus, name), getattr(ref, name), err_msg=name)
+    assert not (~fallback & (ref.window_misses > 0)).any()
+    assert fallback.all() if window == 16 else (~fallback).all()
+    if window == 16:
+        assert (ref.window_misses > 0).any()
+
+
 # ---------------------------------------------------------------------------------
 # invariants and perfect sensing
 # ---------------------------------------------------------------------------------
@@ -298,7 +367,7 @@ def _both_paths(keys, x0, y0, valid, v, vp, sizes):
         det = V.camera_frames(key, x0, y0, valid, v, vp, sizes)
         fallback = V._frame_assign(det, vp, sizes, V.filter_bands(sizes))[3]
         return (V.location_filter(det, vp, sizes, method="frames"), V.location_filter(det, vp, sizes, method="scan"),
-                fallback)
+                fallback, V.location_filter(det, vp, sizes, method="cluster"), V._cluster_assign(det, vp, sizes)[3])
     return jax.vmap(one)(keys, x0, y0, valid, v, vp)
 
 
@@ -318,12 +387,29 @@ def test_filter__frames_path_equals_the_scan_bit_for_bit(window, trigger):
     vp = jax.tree.map(lambda *a: np.stack(a), *vps)
     streams = [_stream(int(s), length_mm=float(rng.choice([150.0, 400.0, 600.0]))) for s in rng.integers(0, 1 << 16, b)]
     x0, y0, valid = (np.stack([s[i] for s in streams]) for i in range(3))
-    fast, ref, fallback = _np(_both_paths(jax.random.split(jax.random.key(window), b), x0, y0, valid,
-                                          rng.uniform(1.0, 500.0, b), vp, sizes))
+    fast, ref, fallback, clus, clus_fallback = _np(_both_paths(jax.random.split(jax.random.key(window), b), x0, y0,
+                                                               valid, rng.uniform(1.0, 500.0, b), vp, sizes))
     for name in V.Tracks._fields:
         np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+        np.testing.assert_array_equal(getattr(clus, name), getattr(ref, name), err_msg=name)
+    assert not (~clus_fallback & (ref.window_misses > 0)).any()  # certified only where the scan is exact
     assert (ref.window_misses > 0).any() if window == 64 else not ref.window_misses.any()
     assert (~fallback).sum() >= 4 and (fallback.any() if window == 64 else True)  # both paths taken
     with pytest.raises(ValueError, match="method"):
         V.location_filter(V.camera_frames(jax.random.key(0), x0[0], y0[0], valid[0], 50.0, vps[0], sizes), vps[0],
                           sizes, method="bogus")
+
+
+@pytest.mark.parametrize("n", [1, 2, 301, 1000])
+def test_sorted_order__is_the_stable_argsort_with_the_invalid_last(n):
+    rng = np.random.default_rng(n)
+    cases = [rng.uniform(-1e4, 1e4, n),  # spread
+             rng.choice([3.0, 3.0 + 1e-9, 7.5], n),  # ties and keys within a quantum
+             np.full(n, 2.0)]
+    fn = jax.jit(V.sorted_order)
+    for key in cases:
+        for valid in (rng.random(n) < 0.8, np.ones(n, bool), np.zeros(n, bool)):
+            expect = np.argsort(np.where(valid, key, np.inf), kind="stable")
+            np.testing.assert_array_equal(np.asarray(fn(key, valid)), expect)
+            np.testing.assert_array_equal(np.asarray(fn(key.astype(np.float32), valid)),
+                                          np.argsort(np.where(valid, key.astype(np.float32), np.inf), kind="stable"))

@@ -41,6 +41,7 @@ from .vision import (
     filter_metrics,
     item_tracks,
     location_filter,
+    sorted_order,
     view_length_mm,
 )
 
@@ -76,8 +77,7 @@ def _tracks_to_boxes(tracks, p_box: int, n_boxes: int):
     """Sort a stream's tracks by estimated x (invalid last) and cut them into
     ``n_boxes`` rows of ``p_box`` (padding appended)."""
     t = tracks.valid.shape[0]
-    key = jnp.where(tracks.valid, tracks.x0_mm, jnp.inf)
-    order = jnp.argsort(key, stable=True)
+    order = sorted_order(tracks.x0_mm, tracks.valid)  # argsort(x, stable), invalid last
     total = n_boxes * p_box
     pad = total - t
 

@@ -26,11 +26,16 @@ whose carry is a ring buffer of the R most recently created tracks (R =
 against all tracks (the reference, :mod:`deltasort_jax.baselines.vision_reference`)
 unless a track that left the window could still have been matched; the scan checks
 this on every eviction and counts the doubtful ones in ``Tracks.window_misses``
-(0 = certified exact; see :func:`vision_sizes` for how R is chosen). A second exact
-path, ``location_filter(..., method="frames")``, takes one step per frame instead of
-one per detection (~50 times fewer sequential steps; :func:`_frame_assign`): it
-gives the same :class:`Tracks` bit for bit, but on a CPU, where a step costs its
-width, it is slower than the scan (measured), so the scan is the default.
+(0 = certified exact; see :func:`vision_sizes` for how R is chosen). The default
+path, ``method="cluster"`` (:func:`_cluster_assign`), proves per stream that the
+scan would make each item's detections one track (boxes of an item's detections
+within the tolerance, boxes of different items beyond it, no doubtful eviction) and
+then numbers the items by their first detection, in O(n Q) work and two sorts of n
+keys; a stream without the proof runs the scan. A third exact path,
+``method="frames"``, takes one step per frame instead of one per detection (~50
+times fewer sequential steps; :func:`_frame_assign`), but on a CPU, where a step
+costs its width, it is slower than the scan (measured). All three give the same
+:class:`Tracks` bit for bit (tested).
 
 Layout. The camera's output is *compressed*: Q slots per item, item-major,
 ``(n * Q,)`` arrays with detection ``i * Q + q`` = item i in its q-th frame in view
@@ -813,20 +818,164 @@ def _frame_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, bands: 
     return tid, win.n_tracks, win.misses, fallback
 
 
-FILTER_METHODS = ("scan", "frames")
+_CLUSTER_NEIGHBOURS = 16
+
+
+def _coarse_order(key, valid):
+    """An order of ``key`` (n,) by its value quantised to the bits that the index leaves
+    in one int32 (ties by index, invalid entries last): sorted up to entries within a
+    quantum. One sort of single int32 keys, far cheaper on a CPU than a sort of
+    (float, index) pairs. :func:`_cluster_assign`'s separation test needs no more (any
+    order is correct for it; a sorted one lets it pass); :func:`sorted_order` makes it
+    exact."""
+    n = key.shape[0]
+    idx = jnp.arange(n, dtype=jnp.int32)
+    idx_bits = max(1, (n - 1).bit_length())
+    c_bits = 30 - idx_bits
+    if c_bits < 2:
+        return jax.lax.sort((jnp.where(valid, key, jnp.inf), idx), num_keys=1)[1]
+    lo = jnp.min(jnp.where(valid, key, jnp.inf))
+    hi = jnp.max(jnp.where(valid, key, -jnp.inf))
+    top = float((1 << c_bits) - 2)  # levels 0 .. top for valid entries, top + 1 for the others
+    span = jnp.where(hi > lo, hi - lo, 1)
+    cq = jnp.clip(jnp.floor((key - lo) / span * top), 0, top).astype(jnp.int32)
+    cq = jnp.where(valid, cq, jnp.int32(top + 1))
+    return jax.lax.sort(jnp.left_shift(cq, idx_bits) | idx) & jnp.int32((1 << idx_bits) - 1)
+
+
+def sorted_order(key, valid):
+    """The stable argsort of ``key`` (n,) with the invalid entries last (in index
+    order): exactly ``argsort(where(valid, key, inf), stable=True)``, computed as
+    :func:`_coarse_order` followed by odd-even transposition passes over (key, index)
+    until nothing moves (the coarse order is wrong only within runs of equal quantised
+    keys, so a pass or two in practice; exact for any input)."""
+    n = key.shape[0]
+    if n < 2:
+        return jnp.arange(n, dtype=jnp.int32)
+    order = _coarse_order(key, valid)
+    k = jnp.where(valid, key, jnp.inf)[order]
+    keys = (jnp.zeros((n,), jnp.int32), k, order)
+    if n % 2:
+        keys = (jnp.concatenate([keys[0], jnp.ones((1,), jnp.int32)]), jnp.concatenate([k, jnp.full((1,), jnp.inf, k.dtype)]),
+                jnp.concatenate([order, jnp.full((1,), n, jnp.int32)]))
+    keys, _ = jax.lax.while_loop(lambda st: st[1], lambda st: _transposition_round(st[0]), (keys, jnp.ones((), bool)))
+    return keys[2][:n]
+
+
+def _cluster_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, neighbours: int = _CLUSTER_NEIGHBOURS):
+    """Certified per-item track assignment: each item's detections are one track, when
+    that is provably what the per-detection scan (:func:`_scan_assign`) gives.
+
+    The detections of item i lie in its box (the bounding box of its detected
+    positions); a track's mean is a convex combination of its detections. Two facts
+    make the scan's result known without running it:
+
+    * if every item's box has a diagonal <= ``filter_tol_mm`` (less a rounding margin),
+      every detection of an item is within tolerance of any mean of its earlier
+      detections: it joins its item's track, if one exists;
+    * if every two items' boxes are farther apart than ``filter_tol_mm`` (plus the
+      margin), no detection is within tolerance of another item's track: a detection
+      that is its item's first (in the controller's order) starts a track.
+
+    So track ids are the items' ranks by their first detection's (frame, x, detection
+    index) (one sort of n keys, not of the n Q detections). The scan matches against
+    a ring buffer of the R most recent tracks; its result is the same provided no
+    eviction is *doubtful* in its sense (the evicted track's mean plus the tolerance
+    reaches the least x of the later detections): certified here from the evicted
+    item's box, the creating detection's x and a lower bound on the x of every
+    detection in later frames (an item in view in frame f lies at ``x0 >= f s +
+    fov_x_min + d/2``, plus the least noise offset drawn). The boxes' pairwise test
+    sorts them by their low x and compares each with the ``neighbours`` before it;
+    the ones before those are certified by a running maximum of their high x.
+
+    The camera's truth (``det.item``, ``true_x0_mm``) is used only for the candidate
+    grouping and the noise bound: every certified result is the scan's, bit for bit.
+
+    Returns:
+        ``(tid, n_created, misses, fallback)`` as :func:`_frame_assign`: ``fallback``
+        True where a condition fails (then the caller runs the scan).
+    """
+    n, q, r = sizes.n_items, sizes.frames_per_item, sizes.track_window
+    dtype = det.bx_mm.dtype
+    inf = jnp.array(jnp.inf, dtype)
+    dmask = det.detected.reshape(n, q)
+    bx, by = det.bx_mm.reshape(n, q), det.by_mm.reshape(n, q)
+    has = jnp.any(dmask, axis=1)
+    xlo = jnp.min(jnp.where(dmask, bx, inf), axis=1)
+    xhi = jnp.max(jnp.where(dmask, bx, -inf), axis=1)
+    ylo = jnp.min(jnp.where(dmask, by, inf), axis=1)
+    yhi = jnp.max(jnp.where(dmask, by, -inf), axis=1)
+    tol = jnp.asarray(vp.filter_tol_mm, dtype)
+    # rounding margins as in _frame_assign (a few ulps of the coordinates)
+    # (from the n boxes and the frames' encoder values, not another pass over the n Q slots)
+    s = jnp.asarray(vp.trigger_mm, dtype)
+    f0 = det.frame.reshape(n, q)[:, 0]  # an item's slots are the frames f0 .. f0 + Q - 1
+    enc_max = jnp.maximum(jnp.abs(f0), jnp.abs(f0 + (q - 1))).astype(dtype) * s
+    scale = jnp.max(jnp.where(has, jnp.maximum(jnp.maximum(jnp.abs(xlo), jnp.abs(xhi)),
+                                               jnp.maximum(jnp.maximum(jnp.abs(ylo), jnp.abs(yhi)), enc_max)), 0))
+    tiny = jnp.asarray(1e-30 if dtype == jnp.float64 else 1e-20, dtype)
+    margin = 1e-5 * scale + tiny
+    tol_out = tol * (1 + 1e-4) + margin
+    tol_in = tol * (1 - 1e-4) - margin
+    small = ~has | ((tol_in > 0) & ((xhi - xlo) ** 2 + (yhi - ylo) ** 2 <= tol_in * tol_in))
+    # pairwise separation of the boxes, sorted by low x (items without detections last)
+    idx = jnp.arange(n, dtype=jnp.int32)
+    srt = _coarse_order(jnp.where(has, xlo, inf), has)
+    sxlo, sxhi, sylo, syhi, shas = xlo[srt], xhi[srt], ylo[srt], yhi[srt], has[srt]
+    p = neighbours
+    before = lambda a, fill, d: jnp.concatenate([jnp.full((d,), fill, a.dtype), a[:n - d]])  # noqa: E731
+    apart = jnp.ones((n,), bool)
+    for d in range(1, min(p, n - 1) + 1):  # the box d places before, whose low x is <= mine
+        gx = jnp.maximum(sxlo - before(sxhi, -inf, d), 0)
+        gy = jnp.maximum(jnp.maximum(before(sylo, inf, d) - syhi, sylo - before(syhi, -inf, d)), 0)
+        apart = apart & (~before(shas, False, d) | (gx * gx + gy * gy > tol_out * tol_out))
+    if n > p + 1:
+        far = before(jax.lax.cummax(jnp.where(shas, sxhi, -inf)), -inf, p + 1)  # max high x over places <= j - p - 1
+        apart = apart & (far < sxlo - tol_out)
+    apart = apart | ~shas
+    # creation order: each item's first detection by (frame, x, detection index)
+    first = jnp.argmax(dmask, axis=1).astype(jnp.int32)
+    f1 = f0 + first
+    x1 = jnp.take_along_axis(bx, first[:, None], axis=1)[:, 0]
+    # (the scan breaks ties by detection index i Q + first, increasing in i as the item index)
+    firsts = det._replace(frame=f1, encoder_mm=f1.astype(dtype) * jnp.asarray(vp.trigger_mm, dtype), detected=has,
+                          bx_mm=jnp.where(has, x1, jnp.nan))
+    order, _ = controller_order(firsts, vp)
+    rank = jnp.zeros((n,), jnp.int32).at[order].set(idx, unique_indices=True)
+    n_created = jnp.sum(has, dtype=jnp.int32)
+    # evictions: creating track t (>= R) evicts track t - R; not doubtful when its box's
+    # high x plus the tolerance stays below the creating detection's x and below every
+    # detection of the later frames
+    half = jnp.asarray(vp.item_diameter_mm, dtype) / 2
+    noise_lo = jnp.min(jnp.where(has, xlo - det.true_x0_mm, inf))  # = min over detections of bx - x0
+    ox1, of1, oxhi = x1[order], f1[order], xhi[order]
+    later_lo = (of1 + 1).astype(dtype) * s + (vp.fov_x_min_mm + half) + noise_lo - margin
+    evicted_hi = jnp.concatenate([jnp.full((r,), -inf, dtype), oxhi[:n - r]]) if n > r else jnp.full((n,), -inf, dtype)
+    t_ok = (jnp.arange(n) >= n_created) | (evicted_hi + tol_out < jnp.minimum(ox1, later_lo))
+    certified = jnp.all(small) & jnp.all(apart) & jnp.all(t_ok)
+    tid = jnp.where(dmask, rank[:, None], -1).reshape(n * q)
+    return tid, n_created, jnp.zeros((), jnp.int32), ~certified
+
+
+FILTER_METHODS = ("cluster", "scan", "frames")
 
 
 def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unroll: int = 1,
-                    method: str = "scan", bands: FilterBands | None = None) -> Tracks:
+                    method: str = "cluster", bands: FilterBands | None = None) -> Tracks:
     """Merge one stream's detections into tracks (module docstring for the rule).
 
-    Two exact paths give the same :class:`Tracks` bit for bit (tested):
-    ``"scan"`` (:func:`_scan_assign`: one step per detection; the default, the
-    faster on a CPU, where a step's cost is its width) and ``"frames"``
+    Three exact paths give the same :class:`Tracks` bit for bit (tested):
+    ``"cluster"`` (the default: :func:`_cluster_assign`, each item's detections one
+    track where the rule provably gives that -- boxes of an item's detections smaller
+    than the tolerance and farther than it from each other, no doubtful eviction --
+    in O(n Q) work and one sort of the n items; a stream where that is not certified,
+    e.g. one with items closer than the tolerance, is recomputed by the scan),
+    ``"scan"`` (:func:`_scan_assign`: one step per detection) and ``"frames"``
     (:func:`_frame_assign`: one step per frame with items in view, ~50 times fewer
     sequential steps, each about as wide as the frame's detections times the bands;
     it falls back to the scan for a stream whose frames are wider than
-    ``bands.width`` or whose window is too small for a frame's creations). Segment
+    ``bands.width`` or whose window is too small for a frame's creations; on a CPU,
+    where a step costs its width, slower than the scan). Segment
     reductions over the track ids give the per-track results (means as sum / count
     of the detections, about a member).
 
@@ -834,7 +983,7 @@ def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unrol
         det: :class:`Detections` of one stream ((n Q,) arrays).
         vp: :class:`VisionParams`.
         sizes: :class:`VisionSizes`.
-        unroll: ``lax.scan`` unroll of the scan path (static).
+        unroll: ``lax.scan`` unroll of the scan (static; also the fallback's).
         method: one of :data:`FILTER_METHODS` (static).
         bands: :class:`FilterBands` of the ``"frames"`` path (static; default
             :func:`filter_bands`).
@@ -848,19 +997,31 @@ def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unrol
     if method == "scan":
         tid, n_created, misses = _scan_assign(det, vp, sizes, unroll)
     else:
-        bands = filter_bands(sizes) if bands is None else bands
-        if not (isinstance(bands, FilterBands) and all(isinstance(b, int) and b >= 1 for b in bands)
-                and max(bands.tracks, bands.width) <= sizes.track_window):
-            raise ValueError(f"bands must be FilterBands of integers >= 1 (width and tracks <= track_window = "
-                             f"{sizes.track_window}), got {bands!r}")
-        tid, n_created, misses, fallback = _frame_assign(det, vp, sizes, bands)
+        if method == "cluster":
+            tid, n_created, misses, fallback = _cluster_assign(det, vp, sizes)
+        else:
+            bands = filter_bands(sizes) if bands is None else bands
+            if not (isinstance(bands, FilterBands) and all(isinstance(b, int) and b >= 1 for b in bands)
+                    and max(bands.tracks, bands.width) <= sizes.track_window):
+                raise ValueError(f"bands must be FilterBands of integers >= 1 (width and tracks <= track_window = "
+                                 f"{sizes.track_window}), got {bands!r}")
+            tid, n_created, misses, fallback = _frame_assign(det, vp, sizes, bands)
 
         # the scan only for streams that need it (a while loop of 0 or 1 trips: under
-        # vmap a batch without such a stream never runs it)
-        def redo(c):
-            return (jnp.zeros((), bool),) + _scan_assign(det, vp, sizes, unroll)
+        # vmap a batch without such a stream never runs it). The scan's inputs go through
+        # the carry and a barrier whose outputs are carried on: otherwise XLA hoists the
+        # loop-invariant part of the scan (its sort) out of the loop and runs it always
+        # (measured: the cluster path then as slow as the scan)
+        inputs = (det.frame, det.detected, det.bx_mm, det.by_mm, det.encoder_mm)
 
-        _, tid, n_created, misses = jax.lax.while_loop(lambda c: c[0], redo, (fallback, tid, n_created, misses))
+        def redo(c):
+            passed = jax.lax.optimization_barrier(c[4])
+            frame, detected, bx, by, enc = passed
+            d = det._replace(frame=frame, detected=detected, bx_mm=bx, by_mm=by, encoder_mm=enc)
+            return (jnp.zeros((), bool),) + _scan_assign(d, vp, sizes, unroll) + (passed,)
+
+        _, tid, n_created, misses, _ = jax.lax.while_loop(lambda c: c[0], redo,
+                                                          (fallback, tid, n_created, misses, inputs))
     tid = jnp.where(tid < sizes.track_capacity, tid, -1)
     return _track_table(det, tid, n_created, misses, vp, sizes)
 

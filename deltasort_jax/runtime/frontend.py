@@ -190,7 +190,7 @@ def simulate_design_streams(name: str, scene, policy: str, mode: str, n_beats: i
 
 
 @functools.cache
-def filter_kernel(sizes: VisionSizes, method: str = "scan") -> Callable:
+def filter_kernel(sizes: VisionSizes, method: str = "cluster") -> Callable:
     """Per-example function of a filter-only sweep (no robot): ``fn(layout (K, N, 2),
     camera_key, speed, vp) -> dict`` of one stream's
     :func:`deltasort_jax.engine.vision.filter_metrics` (the stream is the layout's K N
@@ -210,7 +210,7 @@ def filter_kernel(sizes: VisionSizes, method: str = "scan") -> Callable:
         out["track_errors_mm"] = track_errors(x0, y0, tr).astype(jnp.float32)
         return out
 
-    fn.__name__ = "filter_kernel" if method == "scan" else f"filter_kernel_{method}"
+    fn.__name__ = "filter_kernel" if method == "cluster" else f"filter_kernel_{method}"
     return fn
 
 

@@ -3,8 +3,8 @@ and sensed continuous runs beside perfect-sensing runs of the same streams.
 
 Timed, in one process and one run: (1) the camera and the location filter alone
 (:func:`deltasort_jax.runtime.frontend.filter_kernel`; ``filter_s`` with the default
-per-detection scan, ``filter_frames_s`` with the frame-synchronous path, the same
-values), (2) the engine's continuous
+certified per-item path, ``filter_scan_s`` with the per-detection scan and
+``filter_frames_s`` with the frame-synchronous path, the same values), (2) the engine's continuous
 runs with perfect sensing (:func:`deltasort_jax.engine.simulate.simulate_run`) and (3)
 the whole sensed run (:func:`deltasort_jax.engine.frontend.vision_run`: camera, filter,
 engine on the tracks, outcome), each over the same ``streams`` streams of ``beats``
@@ -62,7 +62,7 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
 
     Returns:
         A JSON-able dict: ``streams``, ``beats``, ``items``; ``filter_s``,
-        ``streams_filtered_per_s``, ``items_filtered_per_s``, ``filter_frames_s``; ``engine_s``,
+        ``streams_filtered_per_s``, ``items_filtered_per_s``, ``filter_scan_s``, ``filter_frames_s``; ``engine_s``,
         ``engine_beats_per_s``; ``sensed_s``, ``sensed_beats_per_s``;
         ``front_end_share``; the misses of both runs; device and sizes.
     """
@@ -83,6 +83,8 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
     common = dict(chunk_size=chunk, min_chunk=chunk, devices=devices)
 
     t_filter, _ = best_of(lambda: batch_apply(filter_kernel(sizes), (layouts, keys, speeds, vp), **common), repeats)
+    t_scan, _ = best_of(lambda: batch_apply(filter_kernel(sizes, "scan"), (layouts, keys, speeds, vp), **common),
+                        repeats)
     t_frames, _ = best_of(lambda: batch_apply(filter_kernel(sizes, "frames"), (layouts, keys, speeds, vp), **common),
                          repeats)
     t_engine, eng = best_of(lambda: batch_apply(_engine_fn(policy), (layouts,), (params,), **common), repeats)
@@ -95,7 +97,7 @@ def bench_vision(scene, *, streams: int = DEFAULT_STREAMS, beats: int = DEFAULT_
         "frames_per_item": sizes.frames_per_item, "track_window": sizes.track_window,
         "track_capacity": sizes.track_capacity,
         "filter_s": t_filter, "streams_filtered_per_s": streams / t_filter, "items_filtered_per_s": streams * n / t_filter,
-        "filter_frames_s": t_frames,
+        "filter_scan_s": t_scan, "filter_frames_s": t_frames,
         "engine_s": t_engine, "engine_beats_per_s": total_beats / t_engine,
         "sensed_s": t_sensed, "sensed_beats_per_s": total_beats / t_sensed,
         "front_end_share": (t_sensed - t_engine) / t_engine, "front_end_share_target": 0.3,
