@@ -232,3 +232,13 @@ def test_cli_vision_json_and_simulate_vision(tmp_path, capsys):
     assert "deltasort: error: --speed must be > 0" in capsys.readouterr().err
     assert main(["simulate", "--stream", "poisson", "--rate", "2"]) == 2
     assert "needs --mode continuous" in capsys.readouterr().err
+
+
+def test_bench_vision_reports_every_filter_path_and_the_share(capsys):
+    assert main(["bench", "--vision", "--batch", "2", "--beats", "1", "--repeats", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("filter_s", "filter_scan_s", "filter_frames_s", "engine_s", "sensed_s"):
+        assert out[key] > 0, key
+    assert out["streams"] == 2 and out["items"] == 2 * Scene().items_per_beat
+    assert out["front_end_share"] == pytest.approx((out["sensed_s"] - out["engine_s"]) / out["engine_s"])
+    assert out["missed_perfect"] == out["missed_sensed"] == 0 and out["front_end_share_target"] == 0.3
