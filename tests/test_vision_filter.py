@@ -413,3 +413,31 @@ def test_sorted_order__is_the_stable_argsort_with_the_invalid_last(n):
             np.testing.assert_array_equal(np.asarray(fn(key, valid)), expect)
             np.testing.assert_array_equal(np.asarray(fn(key.astype(np.float32), valid)),
                                           np.argsort(np.where(valid, key.astype(np.float32), np.inf), kind="stable"))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_fastrandom__equals_jax_random_bit_for_bit(dtype):
+    # the camera's draws come from engine/fastrandom.py: the same values as jax.random
+    from deltasort_jax.engine import fastrandom
+
+    @jax.jit
+    def both(key):
+        k = jax.random.split(key, 3)
+        mine = (fastrandom.uniform(k[0], (37, 5), dtype),) + fastrandom.normals((k[1], k[2]), (37, 5), dtype)
+        ref = (jax.random.uniform(k[0], (37, 5), dtype), jax.random.normal(k[1], (37, 5), dtype),
+               jax.random.normal(k[2], (37, 5), dtype))
+        return mine, ref, fastrandom.random_bits(k[0], (11,), 32), jax.random.bits(k[0], (11,), np.uint32)
+
+    for key in (jax.random.PRNGKey(3), jax.random.key(2**31 + 7)):
+        mine, ref, b_mine, b_ref = _np(both(key))
+        for a, b in zip(mine, ref, strict=True):
+            assert a.dtype == b.dtype == dtype
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(b_mine, b_ref)
+    keys = jax.random.split(jax.random.PRNGKey(9), 4)  # vmapped, as the camera is
+    np.testing.assert_array_equal(*_np((jax.vmap(lambda k: V.camera_draws(k, 20, 3, dtype))(keys),
+                                        jax.vmap(lambda k: tuple(f(kk, (20, 3), dtype) for f, kk in zip(
+                                            (jax.random.uniform, jax.random.normal, jax.random.normal),
+                                            jax.random.split(k, 3), strict=True)))(keys))))
+    with pytest.raises(ValueError, match="dtype"):
+        fastrandom.uniform(jax.random.PRNGKey(0), (2,), np.float16)

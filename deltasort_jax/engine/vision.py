@@ -57,6 +57,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import fastrandom
+
 _BIG_ID = np.iinfo(np.int32).max  # track id of an empty ring-buffer slot
 
 
@@ -287,11 +289,12 @@ def _check_speed(v) -> None:
 def camera_draws(key, n: int, q: int, dtype: Any = jnp.float32):
     """The camera's random numbers for n items and Q slots: ``(u, n1, n2)``, each
     (n, Q): u uniform in [0, 1) (detected iff ``u < detect_prob``), n1 and n2
-    standard normal (x and y noise). One draw per quantity, from ``split(key, 3)``."""
+    standard normal (x and y noise). One draw per quantity, from ``split(key, 3)``:
+    ``jax.random.uniform(k_det, ...)`` and ``jax.random.normal(k_x | k_y, ...)``, the
+    same values computed by :mod:`deltasort_jax.engine.fastrandom` (3-4x faster on a CPU)."""
     k_det, k_x, k_y = jax.random.split(key, 3)
-    return (jax.random.uniform(k_det, (n, q), dtype),
-            jax.random.normal(k_x, (n, q), dtype),
-            jax.random.normal(k_y, (n, q), dtype))
+    n1, n2 = fastrandom.normals((k_x, k_y), (n, q), dtype)
+    return fastrandom.uniform(k_det, (n, q), dtype), n1, n2
 
 
 def camera_frames(key, x0, y0, valid, v, vp: VisionParams, sizes: VisionSizes) -> Detections:
