@@ -156,8 +156,9 @@ def test_filter__the_cluster_path_equals_the_scan_bit_for_bit_and_certifies_its_
     sizes = V.vision_sizes(SCENE, N, track_window=window, track_capacity=N * Q)
     b = 6
     rng = np.random.default_rng(window)
-    vps = [_vp(detect_sigma_mm=float(s), filter_tol_mm=float(t)) for s, t in
-           zip(rng.choice([0.0, 0.5, 1.0], b), rng.choice([8.0, 12.0], b), strict=True)]
+    sigmas = [0.0, 0.5, 3.0, 1.0, 0.5, 3.0]  # 3 mm: an item's box wider than the tolerance (the scan)
+    vps = [_vp(detect_sigma_mm=s, filter_tol_mm=float(t)) for s, t in
+           zip(sigmas, rng.choice([8.0, 12.0], b), strict=True)]
     vp = jax.tree.map(lambda *a: np.stack(a), *vps)
     x0, y0, valid = (np.stack(a) for a in zip(*[_spaced_stream(int(s)) for s in rng.integers(0, 1 << 16, b)],
                                                  strict=True))
@@ -170,12 +171,24 @@ def test_filter__the_cluster_path_equals_the_scan_bit_for_bit_and_certifies_its_
                     V.location_filter(det, vp, sizes, method="scan"), V._cluster_assign(det, vp, sizes)[3])
         return jax.vmap(one)(keys, x0, y0, valid, v, vp)
 
-    clus, ref, fallback = _np(paths(jax.random.split(jax.random.key(window), b), x0, y0, valid,
-                                    rng.uniform(5.0, 300.0, b), vp))
+    keys, v = jax.random.split(jax.random.key(window), b), rng.uniform(5.0, 300.0, b)
+    clus, ref, fallback = _np(paths(keys, x0, y0, valid, v, vp))
     for name in V.Tracks._fields:
         np.testing.assert_array_equal(getattr(clus, name), getattr(ref, name), err_msg=name)
     assert not (~fallback & (ref.window_misses > 0)).any()
-    assert fallback.all() if window == 16 else (~fallback).all()
+    assert fallback.all() if window == 16 else (fallback == (np.array(sigmas) == 3.0)).all()  # a mixed batch
+    # nested vmap (the fallback's batching rule at two levels): the same tracks (another
+    # program: the scan's means may round differently in the last bit)
+    nested = jax.jit(jax.vmap(jax.vmap(lambda k, x0, y0, valid, v, vp: V.location_filter(
+        V.camera_frames(k, x0, y0, valid, v, vp, sizes), vp, sizes))))
+    two = lambda a: a.reshape((2, 3) + a.shape[1:])  # noqa: E731
+    out = _np(nested(*jax.tree.map(two, (keys, x0, y0, valid, v, vp))))
+    for name in V.Tracks._fields:
+        got, want = getattr(out, name).reshape(getattr(ref, name).shape), getattr(ref, name)
+        if np.issubdtype(want.dtype, np.floating):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=0, err_msg=name)
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=name)
     if window == 16:
         assert (ref.window_misses > 0).any()
 

@@ -98,19 +98,45 @@ def uniform(key, shape: tuple[int, ...], dtype: Any = jnp.float32):
     return _floats(random_bits(key, shape, jnp.finfo(dtype).bits), dtype, 0.0, 1.0)
 
 
-def normals(keys, shape: tuple[int, ...], dtype: Any = jnp.float32) -> tuple:
-    """``tuple(jax.random.normal(k, shape, dtype) for k in keys)``, the same values."""
-    dtype = _check_dtype(dtype)
-    nbits = jnp.finfo(dtype).bits
-    udt = np.uint32 if nbits == 32 else np.uint64
-    k1, _ = _key_words(keys[0])
-    one = (k1 >> np.uint32(31)) * np.uint32(0) + np.uint32(1)  # 1, not a constant to XLA
+def _fenced(fn, trigger, shapes_dtypes):
+    """``fn()`` computed in a loop of one trip whose trip count XLA cannot see (it
+    depends on ``trigger``, a uint32 array): its outputs are a fusion boundary that
+    XLA keeps (an optimisation barrier is removed before fusion on the CPU)."""
+    one = (trigger >> np.uint32(31)) * np.uint32(0) + np.uint32(1)
 
     def body(c):
-        return c[0] + np.uint32(1), tuple(random_bits(k, shape, nbits) for k in keys)
+        return c[0] + np.uint32(1), fn()
 
-    init = (np.uint32(0), tuple(jnp.zeros(shape, udt) for _ in keys))
-    bits = lax.while_loop(lambda c: c[0] < one, body, init)[1]
+    init = (np.uint32(0), tuple(jnp.zeros(shape, dt) for shape, dt in shapes_dtypes))
+    return lax.while_loop(lambda c: c[0] < one, body, init)[1]
+
+
+def draws(keys, kinds: tuple[str, ...], shape: tuple[int, ...], dtype: Any = jnp.float32) -> tuple:
+    """One draw per key, ``kinds[i]`` "uniform" (``jax.random.uniform(keys[i], shape,
+    dtype)``) or "normal" (``jax.random.normal(...)``), the same values.
+
+    The hashes, then the conversions to floats (with the normals' ``erf_inv``), are
+    each computed behind a fusion boundary (:func:`_fenced`), so that no ``erf_inv``
+    shares a fusion with a hash or with the caller's selects (either makes it ~5x
+    slower here: e.g. ``where(u < p, x + sigma n, nan)`` in ``vision.camera_frames``)."""
+    dtype = _check_dtype(dtype)
+    if len(keys) != len(kinds) or not set(kinds) <= {"uniform", "normal"}:
+        raise ValueError(f"kinds must be 'uniform' or 'normal', one per key, got {kinds!r}")
+    nbits = jnp.finfo(dtype).bits
+    udt = np.uint32 if nbits == 32 else np.uint64
+    trigger, _ = _key_words(keys[0])
+    bits = _fenced(lambda: tuple(random_bits(k, shape, nbits) for k in keys), trigger, [(shape, udt)] * len(keys))
     lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
     root2 = np.array(np.sqrt(2), dtype)
-    return tuple(lax.mul(root2, lax.erf_inv(_floats(b, dtype, lo, np.array(1.0, dtype)))) for b in bits)
+
+    def floats():
+        return tuple(_floats(b, dtype, 0.0, 1.0) if kind == "uniform"
+                     else lax.mul(root2, lax.erf_inv(_floats(b, dtype, lo, np.array(1.0, dtype))))
+                     for b, kind in zip(bits, kinds, strict=True))
+
+    return _fenced(floats, trigger, [(shape, dtype)] * len(keys))
+
+
+def normals(keys, shape: tuple[int, ...], dtype: Any = jnp.float32) -> tuple:
+    """``tuple(jax.random.normal(k, shape, dtype) for k in keys)``, the same values."""
+    return draws(keys, ("normal",) * len(keys), shape, dtype)

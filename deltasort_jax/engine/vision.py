@@ -50,6 +50,7 @@ streams (keys, items and belt speeds), as the tests do.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -293,8 +294,7 @@ def camera_draws(key, n: int, q: int, dtype: Any = jnp.float32):
     ``jax.random.uniform(k_det, ...)`` and ``jax.random.normal(k_x | k_y, ...)``, the
     same values computed by :mod:`deltasort_jax.engine.fastrandom` (3-4x faster on a CPU)."""
     k_det, k_x, k_y = jax.random.split(key, 3)
-    n1, n2 = fastrandom.normals((k_x, k_y), (n, q), dtype)
-    return fastrandom.uniform(k_det, (n, q), dtype), n1, n2
+    return fastrandom.draws((k_det, k_x, k_y), ("uniform", "normal", "normal"), (n, q), dtype)
 
 
 def camera_frames(key, x0, y0, valid, v, vp: VisionParams, sizes: VisionSizes) -> Detections:
@@ -895,8 +895,10 @@ def _cluster_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, neigh
     grouping and the noise bound: every certified result is the scan's, bit for bit.
 
     Returns:
-        ``(tid, n_created, misses, fallback)`` as :func:`_frame_assign`: ``fallback``
-        True where a condition fails (then the caller runs the scan).
+        ``(tid, n_created, misses, fallback, order)`` as :func:`_frame_assign`
+        (``fallback`` True where a condition fails: then the caller runs the scan),
+        plus ``order`` (n,) int32, the items by creation (track t is item ``order[t]``;
+        items without a detection last).
     """
     n, q, r = sizes.n_items, sizes.frames_per_item, sizes.track_window
     dtype = det.bx_mm.dtype
@@ -957,7 +959,7 @@ def _cluster_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, neigh
     t_ok = (jnp.arange(n) >= n_created) | (evicted_hi + tol_out < jnp.minimum(ox1, later_lo))
     certified = jnp.all(small) & jnp.all(apart) & jnp.all(t_ok)
     tid = jnp.where(dmask, rank[:, None], -1).reshape(n * q)
-    return tid, n_created, jnp.zeros((), jnp.int32), ~certified
+    return tid, n_created, jnp.zeros((), jnp.int32), ~certified, order
 
 
 FILTER_METHODS = ("cluster", "scan", "frames")
@@ -997,36 +999,77 @@ def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unrol
     """
     if method not in FILTER_METHODS:
         raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+    cap = sizes.track_capacity
     if method == "scan":
         tid, n_created, misses = _scan_assign(det, vp, sizes, unroll)
+        return _track_table(det, jnp.where(tid < cap, tid, -1), n_created, misses, vp, sizes)
+    if method == "frames":
+        bands = filter_bands(sizes) if bands is None else bands
+        if not (isinstance(bands, FilterBands) and all(isinstance(b, int) and b >= 1 for b in bands)
+                and max(bands.tracks, bands.width) <= sizes.track_window):
+            raise ValueError(f"bands must be FilterBands of integers >= 1 (width and tracks <= track_window = "
+                             f"{sizes.track_window}), got {bands!r}")
+        tid, n_created, misses, fallback = _frame_assign(det, vp, sizes, bands)
+        tracks = _track_table(det, jnp.where(tid < cap, tid, -1), n_created, misses, vp, sizes)
     else:
-        if method == "cluster":
-            tid, n_created, misses, fallback = _cluster_assign(det, vp, sizes)
-        else:
-            bands = filter_bands(sizes) if bands is None else bands
-            if not (isinstance(bands, FilterBands) and all(isinstance(b, int) and b >= 1 for b in bands)
-                    and max(bands.tracks, bands.width) <= sizes.track_window):
-                raise ValueError(f"bands must be FilterBands of integers >= 1 (width and tracks <= track_window = "
-                                 f"{sizes.track_window}), got {bands!r}")
-            tid, n_created, misses, fallback = _frame_assign(det, vp, sizes, bands)
+        tid, n_created, misses, fallback, order = _cluster_assign(det, vp, sizes)
+        tracks = _item_track_table(det, jnp.where(tid < cap, tid, -1), order, n_created, vp, sizes)
 
-        # the scan only for streams that need it (a while loop of 0 or 1 trips: under
-        # vmap a batch without such a stream never runs it). The scan's inputs go through
-        # the carry and a barrier whose outputs are carried on: otherwise XLA hoists the
-        # loop-invariant part of the scan (its sort) out of the loop and runs it always
-        # (measured: the cluster path then as slow as the scan)
-        inputs = (det.frame, det.detected, det.bx_mm, det.by_mm, det.encoder_mm)
+    core = (det.frame, det.detected, det.bx_mm, det.by_mm, det.true_x0_mm, det.true_y0_mm, det.belt_speed_mm_s)
+    return _scan_fallback(sizes, unroll)(fallback, fallback, tracks, core, vp)
 
-        def redo(c):
-            passed = jax.lax.optimization_barrier(c[4])
-            frame, detected, bx, by, enc = passed
-            d = det._replace(frame=frame, detected=detected, bx_mm=bx, by_mm=by, encoder_mm=enc)
-            return (jnp.zeros((), bool),) + _scan_assign(d, vp, sizes, unroll) + (passed,)
 
-        _, tid, n_created, misses, _ = jax.lax.while_loop(lambda c: c[0], redo,
-                                                          (fallback, tid, n_created, misses, inputs))
-    tid = jnp.where(tid < sizes.track_capacity, tid, -1)
-    return _track_table(det, tid, n_created, misses, vp, sizes)
+def _scan_tracks(core, vp: VisionParams, sizes: VisionSizes, unroll: int) -> Tracks:
+    """The scan's tracks from the detections' core fields (:func:`location_filter`'s
+    fallback; the frame times, encoder values and items are rebuilt as
+    :func:`camera_frames` computes them, so that they need not be kept for it)."""
+    frame, detected, bx, by, x0, y0, v = core
+    n, q = sizes.n_items, sizes.frames_per_item
+    enc = frame.astype(bx.dtype) * jnp.asarray(vp.trigger_mm, bx.dtype)
+    item = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, q)).reshape(n * q)
+    det = Detections(item=item, frame=frame, t_s=enc / v, encoder_mm=enc, in_view=detected, detected=detected,
+                     bx_mm=bx, by_mm=by, true_x0_mm=x0, true_y0_mm=y0, belt_speed_mm_s=v)
+    tid, n_created, misses = _scan_assign(det, vp, sizes, unroll)
+    return _track_table(det, jnp.where(tid < sizes.track_capacity, tid, -1), n_created, misses, vp, sizes)
+
+
+@functools.cache
+def _scan_fallback(sizes: VisionSizes, unroll: int):
+    """``fn(any_fallback, fallback, tracks, core, vp) -> Tracks``: ``tracks``, with the
+    scan's tracks (:func:`_scan_tracks` of ``core``) where ``fallback``; the scan runs
+    only if ``any_fallback``.
+
+    Under ``vmap`` (of any depth) the rule reduces ``any_fallback`` over the batch, so
+    the scan runs in a real conditional, for the whole batch at once, only if some
+    stream needs it -- a batch of certified streams never pays for it. (A
+    ``lax.cond`` under ``vmap`` becomes a select that runs both branches; a
+    ``while_loop`` of zero or one trips gets its inputs copied and its fusions split,
+    measured ~10 ms per 50 streams of 3,000 items on one core.) The arguments may carry
+    any number of leading batch axes, the same for all (``fallback``'s shape)."""
+
+    @jax.custom_batching.custom_vmap
+    def fn(any_fallback, fallback, tracks, core, vp):
+        lead = jnp.shape(fallback)
+        b = math.prod(lead)
+
+        def redo():
+            flat = jax.tree.map(lambda a: jnp.reshape(a, (b,) + jnp.shape(a)[len(lead):]), (core, vp, fallback, tracks))
+            d, p, fb, tr = flat
+            new = jax.vmap(lambda d, p: _scan_tracks(d, p, sizes, unroll))(d, p)
+            out = jax.tree.map(lambda x, y: jnp.where(jnp.reshape(fb, (b,) + (1,) * (x.ndim - 1)), x, y), new, tr)
+            return jax.tree.map(lambda a: jnp.reshape(a, lead + jnp.shape(a)[1:]), out)
+
+        return jax.lax.cond(jnp.any(any_fallback), redo, lambda: tracks)
+
+    @fn.def_vmap
+    def rule(axis_size, in_batched, any_fallback, fallback, tracks, core, vp):
+        args = (any_fallback, fallback, tracks, core, vp)
+        args = jax.tree.map(lambda a, batched: a if batched else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)),
+                            args, tuple(in_batched))
+        out = fn(jnp.any(args[0]), *args[1:])
+        return out, jax.tree.map(lambda _: True, out)
+
+    return fn
 
 
 def _track_table(det: Detections, tid, n_created, misses, vp: VisionParams, sizes: VisionSizes) -> Tracks:
@@ -1063,6 +1106,16 @@ def _track_table(det: Detections, tid, n_created, misses, vp: VisionParams, size
     best = jax.ops.segment_max(jnp.where(used, key, -1), seg, num_segments=cap)
     item_of = jnp.where(valid, n - best % (n + 1), -1).astype(jnp.int32)
     mixed = valid & (best // (n + 1) < count)
+    return _tracks(det, tid, n_created, misses, valid, x0, y0, count, item_of, mixed, t_last, vp, sizes)
+
+
+def _tracks(det: Detections, tid, n_created, misses, valid, x0, y0, count, item_of, mixed, t_last,
+            vp: VisionParams, sizes: VisionSizes) -> Tracks:
+    """:class:`Tracks` from the per-track reductions (both track tables): the hand-off
+    time and the grip test."""
+    n, cap = sizes.n_items, sizes.track_capacity
+    dtype = det.bx_mm.dtype
+    nan = jnp.array(jnp.nan, dtype)
     v = det.belt_speed_mm_s
     half = jnp.asarray(vp.item_diameter_mm, dtype) / 2
     t_handoff = jnp.maximum((x0 - (vp.fov_x_min_mm + half)) / v, t_last) + vp.frame_latency_s
@@ -1070,12 +1123,45 @@ def _track_table(det: Detections, tid, n_created, misses, vp: VisionParams, size
     err2 = (det.true_x0_mm[safe] - x0) ** 2 + (det.true_y0_mm[safe] - y0) ** 2
     grip_ok = valid & (err2 <= jnp.asarray(vp.grip_tol_mm, dtype) ** 2)
     return Tracks(
-        det_track=tid.astype(jnp.int32), n_tracks=n_tracks,
+        det_track=tid.astype(jnp.int32), n_tracks=jnp.minimum(n_created, cap).astype(jnp.int32),
         overflow_tracks=jnp.maximum(n_created - cap, 0).astype(jnp.int32),
         window_misses=misses.astype(jnp.int32), valid=valid, x0_mm=x0, y0_mm=y0,
         count=count.astype(jnp.int32), item_of=item_of, mixed=mixed, t_last_s=t_last,
         t_handoff_s=jnp.where(valid, t_handoff, nan), grip_ok=grip_ok,
     )
+
+
+def _item_track_table(det: Detections, tid, order, n_created, vp: VisionParams, sizes: VisionSizes) -> Tracks:
+    """:func:`_track_table` where each track is one item's detections (the certified
+    path of :func:`_cluster_assign`; track t is item ``order[t]``): the same values
+    from dense (n, Q) reductions over each item's row and one gather of n, instead of
+    segment reductions (the mean's deviations summed in the detections' order, as
+    the segment sum adds them; adding the zeros of undetected slots to a sum of
+    non-negative deviations changes no bit)."""
+    n, q, cap = sizes.n_items, sizes.frames_per_item, sizes.track_capacity
+    dtype = det.bx_mm.dtype
+    nan = jnp.array(jnp.nan, dtype)
+    dmask = det.detected.reshape(n, q)
+    n_tracks = jnp.minimum(n_created, cap).astype(jnp.int32)
+    valid = jnp.arange(cap) < n_tracks
+    # track t <- item order[t] (tracks beyond the items: none, padding)
+    sel = order[:cap] if cap <= n else jnp.concatenate([order, jnp.zeros((cap - n,), order.dtype)])
+    cnt = jnp.sum(dmask, axis=1, dtype=jnp.int32)[sel]
+    cnt_f = cnt.astype(dtype)
+
+    def mean(a):
+        a = a.reshape(n, q)
+        ref = jnp.min(jnp.where(dmask, a, jnp.inf), axis=1)
+        dev = jnp.zeros((n,), dtype)
+        for k in range(q):
+            dev = dev + jnp.where(dmask[:, k], a[:, k] - ref, 0)
+        return jnp.where(valid, ref[sel] + dev[sel] / cnt_f, nan)
+
+    x0, y0 = mean(det.bx_mm), mean(det.by_mm)
+    t_last = jnp.where(valid, jnp.max(jnp.where(dmask, det.t_s.reshape(n, q), -jnp.inf), axis=1)[sel], nan)
+    item_of = jnp.where(valid, sel, -1).astype(jnp.int32)
+    return _tracks(det, tid, n_created, jnp.zeros((), jnp.int32), valid, x0, y0, jnp.where(valid, cnt, 0),
+                   item_of, jnp.zeros((cap,), bool), t_last, vp, sizes)
 
 
 # ---------------------------------------------------------------------------------
