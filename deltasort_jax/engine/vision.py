@@ -1043,8 +1043,9 @@ def _scan_fallback(sizes: VisionSizes, unroll: int):
     the scan runs in a real conditional, for the whole batch at once, only if some
     stream needs it -- a batch of certified streams never pays for it. (A
     ``lax.cond`` under ``vmap`` becomes a select that runs both branches; a
-    ``while_loop`` of zero or one trips gets its inputs copied and its fusions split,
-    measured ~10 ms per 50 streams of 3,000 items on one core.) The arguments may carry
+    ``while_loop`` of zero or one trips, the form before, let XLA hoist the scan's sort
+    out of the loop unless its inputs went through the carry, whose copies then cost a
+    few ms per 50 streams.) The arguments may carry
     any number of leading batch axes, the same for all (``fallback``'s shape)."""
 
     @jax.custom_batching.custom_vmap
