@@ -985,7 +985,9 @@ def location_filter(det: Detections, vp: VisionParams, sizes: VisionSizes, unrol
     of the detections, about a member).
 
     Args:
-        det: :class:`Detections` of one stream ((n Q,) arrays).
+        det: :class:`Detections` of one stream ((n Q,) arrays), as :func:`camera_frames`
+            makes them (item-major, ``encoder_mm = frame * trigger_mm``, ``t_s =
+            encoder_mm / v``: the fallback rebuilds these from ``frame``).
         vp: :class:`VisionParams`.
         sizes: :class:`VisionSizes`.
         unroll: ``lax.scan`` unroll of the scan (static; also the fallback's).
