@@ -7,10 +7,14 @@ words). On the CPU JAX lowers the hash's 20 rounds as a loop of 5 trips whose st
 (two words per output element) is written to memory and read back on every trip; here
 the rounds are written out, so XLA fuses the whole hash and the float conversion into
 one pass (measured on 2 AMD EPYC cores, one core, 50 x 3000 x 5 draws: a uniform
-6.4 -> 1.6 ms, a normal 7.7 -> 2.5 ms). A normal's ``erf_inv`` is kept out of that
-fusion (fused with the hash it runs ~7x slower): the hashes of the normals are
-computed in a one-trip loop whose trip count XLA cannot see, a fusion boundary that
-XLA keeps (an optimisation barrier is removed before fusion on the CPU).
+6.4 -> 1.6 ms, a normal 7.7 -> 2.5 ms). A normal's ``erf_inv`` is kept out of fusions
+with a hash or with the caller's selects (either makes it ~5-7x slower) by
+:func:`draws`: the hashes, then the conversions, each computed in a one-trip loop whose
+trip count XLA cannot see, a fusion boundary that XLA keeps (an optimisation barrier is
+removed before fusion on the CPU). The camera's three draws, 50 streams of 3,000 items,
+one core: 42 -> 10 ms.
+
+JAX's public API only: the values are pinned by the tests, not by sharing JAX's code.
 
 What is reproduced (``jax/_src/random``, JAX 0.10): the key's two words; the counters
 ``0 .. size - 1`` (high word 0: at most 2^32 values per call); the 20 rounds with
