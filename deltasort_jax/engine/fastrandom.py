@@ -11,7 +11,7 @@ one pass (measured on 2 AMD EPYC cores, one core, 50 x 3000 x 5 draws: a uniform
 with a hash or with the caller's selects (either makes it ~5-7x slower) by
 :func:`draws`: the hashes, then the conversions, each computed in a one-trip loop whose
 trip count XLA cannot see, a fusion boundary that XLA keeps (an optimisation barrier is
-removed before fusion on the CPU). The camera's three draws, 50 streams of 3,000 items,
+removed before fusion on the CPU). The whole camera (``vision.camera_frames``), 50 streams of 3,000 items,
 one core: 42 -> 10 ms.
 
 JAX's public API only: the values are pinned by the tests, not by sharing JAX's code.
