@@ -436,7 +436,7 @@ def test_fastrandom__equals_jax_random_bit_for_bit(dtype):
     @jax.jit
     def both(key):
         k = jax.random.split(key, 3)
-        mine = (fastrandom.uniform(k[0], (37, 5), dtype),) + fastrandom.normals((k[1], k[2]), (37, 5), dtype)
+        mine = fastrandom.draws(tuple(k), ("uniform", "normal", "normal"), (37, 5), dtype)
         ref = (jax.random.uniform(k[0], (37, 5), dtype), jax.random.normal(k[1], (37, 5), dtype),
                jax.random.normal(k[2], (37, 5), dtype))
         return mine, ref, fastrandom.random_bits(k[0], (11,), 32), jax.random.bits(k[0], (11,), np.uint32)
@@ -453,4 +453,4 @@ def test_fastrandom__equals_jax_random_bit_for_bit(dtype):
                                             (jax.random.uniform, jax.random.normal, jax.random.normal),
                                             jax.random.split(k, 3), strict=True)))(keys))))
     with pytest.raises(ValueError, match="dtype"):
-        fastrandom.uniform(jax.random.PRNGKey(0), (2,), np.float16)
+        fastrandom.draws((jax.random.PRNGKey(0),), ("uniform",), (2,), np.float16)

@@ -96,12 +96,6 @@ def _check_dtype(dtype) -> Any:
     return dtype
 
 
-def uniform(key, shape: tuple[int, ...], dtype: Any = jnp.float32):
-    """``jax.random.uniform(key, shape, dtype)`` (in [0, 1)), the same values."""
-    dtype = _check_dtype(dtype)
-    return _floats(random_bits(key, shape, jnp.finfo(dtype).bits), dtype, 0.0, 1.0)
-
-
 def _fenced(fn, trigger, shapes_dtypes):
     """``fn()`` computed in a loop of one trip whose trip count XLA cannot see (it
     depends on ``trigger``, a uint32 array): its outputs are a fusion boundary that
@@ -140,7 +134,3 @@ def draws(keys, kinds: tuple[str, ...], shape: tuple[int, ...], dtype: Any = jnp
 
     return _fenced(floats, trigger, [(shape, dtype)] * len(keys))
 
-
-def normals(keys, shape: tuple[int, ...], dtype: Any = jnp.float32) -> tuple:
-    """``tuple(jax.random.normal(k, shape, dtype) for k in keys)``, the same values."""
-    return draws(keys, ("normal",) * len(keys), shape, dtype)

@@ -328,7 +328,7 @@ def camera_frames(key, x0, y0, valid, v, vp: VisionParams, sizes: VisionSizes) -
     in_view = jnp.asarray(valid, bool)[:, None] & (frame <= f_last[:, None])
     u, n1, n2 = camera_draws(key, n, q, dtype)
     detected = in_view & (u < vp.detect_prob)
-    enc = frame.astype(dtype) * s
+    enc, t_s = _frame_clock(frame, s, v)
     sigma = jnp.asarray(vp.detect_sigma_mm, dtype)
     # the camera measures x0 - e_f + sigma n1 at t_f; the controller adds the frame's
     # encoder value e_f back: bx = x0 + sigma n1, computed so (no rounding of +- e_f)
@@ -337,9 +337,9 @@ def camera_frames(key, x0, y0, valid, v, vp: VisionParams, sizes: VisionSizes) -
     nan = jnp.array(jnp.nan, dtype)
     flat = lambda a: a.reshape(n * q)  # noqa: E731
     return Detections(
-        item=flat(jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, q))),
+        item=_item_index(n, q),
         frame=flat(frame),
-        t_s=flat(enc / v),
+        t_s=flat(t_s),
         encoder_mm=flat(enc),
         in_view=flat(in_view),
         detected=flat(detected),
@@ -349,6 +349,18 @@ def camera_frames(key, x0, y0, valid, v, vp: VisionParams, sizes: VisionSizes) -
         true_y0_mm=y0,
         belt_speed_mm_s=v,
     )
+
+
+def _frame_clock(frame, s, v):
+    """A frame's encoder value ``e_f = f s`` and time ``e_f / v`` (the camera's, and the
+    filter's fallback rebuilds them so)."""
+    enc = frame.astype(s.dtype) * s
+    return enc, enc / v
+
+
+def _item_index(n: int, q: int):
+    """(n Q,) int32 item of each detection slot (item-major)."""
+    return jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, q)).reshape(n * q)
 
 
 def frames_dense(det: Detections, n: int) -> dict[str, np.ndarray]:
@@ -516,17 +528,20 @@ def controller_order(det: Detections, vp: VisionParams):
     coarse = jnp.where(is_det, coarse, jnp.int32(1 << c_bits))
     packed = jax.lax.sort(jnp.left_shift(coarse, idx_bits) | idx)
     order = packed & jnp.int32((1 << idx_bits) - 1)
-    keys = (f_key[order], x_key[order], order)
+    keys = _transposition_sort((f_key[order], x_key[order], order))
+    return keys[2], keys[1]
+
+
+def _transposition_sort(keys):
+    """(frame, x, index) keys, each (m,), sorted by odd-even transposition passes until
+    nothing moves (an odd m is padded with a last entry of maximal keys): exact for any
+    input, a pass or two when the keys come nearly sorted."""
+    m = keys[0].shape[0]
     if m % 2:
-        keys = tuple(jnp.concatenate([k, jnp.array([jnp.iinfo(k.dtype).max if k.dtype != dtype else jnp.inf],
-                                                   k.dtype)]) for k in keys)
-
-    def body(state):
-        keys, _ = state
-        return _transposition_round(keys)
-
-    keys, _ = jax.lax.while_loop(lambda st: st[1], body, (keys, jnp.ones((), bool)))
-    return keys[2][:m], keys[1][:m]
+        keys = tuple(jnp.concatenate([k, jnp.array([jnp.inf if jnp.issubdtype(k.dtype, jnp.floating)
+                                                    else jnp.iinfo(k.dtype).max], k.dtype)]) for k in keys)
+    keys, _ = jax.lax.while_loop(lambda st: st[1], lambda st: _transposition_round(st[0]), (keys, jnp.ones((), bool)))
+    return tuple(k[:m] for k in keys)
 
 
 def _scan_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, unroll: int = 1):
@@ -856,13 +871,7 @@ def sorted_order(key, valid):
     if n < 2:
         return jnp.arange(n, dtype=jnp.int32)
     order = _coarse_order(key, valid)
-    k = jnp.where(valid, key, jnp.inf)[order]
-    keys = (jnp.zeros((n,), jnp.int32), k, order)
-    if n % 2:
-        keys = (jnp.concatenate([keys[0], jnp.ones((1,), jnp.int32)]), jnp.concatenate([k, jnp.full((1,), jnp.inf, k.dtype)]),
-                jnp.concatenate([order, jnp.full((1,), n, jnp.int32)]))
-    keys, _ = jax.lax.while_loop(lambda st: st[1], lambda st: _transposition_round(st[0]), (keys, jnp.ones((), bool)))
-    return keys[2][:n]
+    return _transposition_sort((jnp.zeros((n,), jnp.int32), jnp.where(valid, key, jnp.inf)[order], order))[2]
 
 
 def _cluster_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, neighbours: int = _CLUSTER_NEIGHBOURS):
@@ -943,7 +952,7 @@ def _cluster_assign(det: Detections, vp: VisionParams, sizes: VisionSizes, neigh
     f1 = f0 + first
     x1 = jnp.take_along_axis(bx, first[:, None], axis=1)[:, 0]
     # (the scan breaks ties by detection index i Q + first, increasing in i as the item index)
-    firsts = det._replace(frame=f1, encoder_mm=f1.astype(dtype) * jnp.asarray(vp.trigger_mm, dtype), detected=has,
+    firsts = det._replace(frame=f1, encoder_mm=f1.astype(dtype) * s, detected=has,
                           bx_mm=jnp.where(has, x1, jnp.nan))
     order, _ = controller_order(firsts, vp)
     rank = jnp.zeros((n,), jnp.int32).at[order].set(idx, unique_indices=True)
@@ -1027,9 +1036,8 @@ def _scan_tracks(core, vp: VisionParams, sizes: VisionSizes, unroll: int) -> Tra
     :func:`camera_frames` computes them, so that they need not be kept for it)."""
     frame, detected, bx, by, x0, y0, v = core
     n, q = sizes.n_items, sizes.frames_per_item
-    enc = frame.astype(bx.dtype) * jnp.asarray(vp.trigger_mm, bx.dtype)
-    item = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, q)).reshape(n * q)
-    det = Detections(item=item, frame=frame, t_s=enc / v, encoder_mm=enc, in_view=detected, detected=detected,
+    enc, t_s = _frame_clock(frame, jnp.asarray(vp.trigger_mm, bx.dtype), v)
+    det = Detections(item=_item_index(n, q), frame=frame, t_s=t_s, encoder_mm=enc, in_view=detected, detected=detected,
                      bx_mm=bx, by_mm=by, true_x0_mm=x0, true_y0_mm=y0, belt_speed_mm_s=v)
     tid, n_created, misses = _scan_assign(det, vp, sizes, unroll)
     return _track_table(det, jnp.where(tid < sizes.track_capacity, tid, -1), n_created, misses, vp, sizes)
